@@ -2,7 +2,7 @@
 
 For each size (20 participants, the baseline, and 2,000) a migrated SQLite database gets a
 carton-task study filled with :func:`analysis.synthetic.synthetic_study` written through the
-models (:func:`app.services.study_data.write_synthetic_study`; not timed). Then:
+models (:func:`app.services.frame_writer.write_synthetic_study`; not timed). Then:
 
 * ``statistics s``: :func:`analysis.report.study_statistics` on the in-memory frames, the bare
   statistics with no database and no rendering (the in-run baseline of the server's work);
@@ -38,9 +38,9 @@ from analysis.report import study_statistics
 from analysis.synthetic import synthetic_study
 from app.db import make_engine, upgrade_database
 from app.models.study import StudyCreate
+from app.services.frame_writer import write_synthetic_study
 from app.services.results import ResultFilters, compute_results_view, results_view
 from app.services.studies import create_study, get_study
-from app.services.study_data import write_synthetic_study
 from tests.support.server import running_server, server_env
 
 CHROMIUM = "/usr/bin/chromium"

@@ -19,7 +19,7 @@ from app.services import (
     exports as export_service,
     studies as study_service,
 )
-from app.services.frames import protocol_sha256
+from app.services.frame_loader import protocol_sha256
 
 router = APIRouter(prefix="/api/studies", tags=["exports"], responses=ERROR_RESPONSES)
 

@@ -11,7 +11,7 @@ Layout (docs/export-codebook.md, "The bundle")::
 
 :func:`import_bundle` recreates a study from a bundle: ``mode="protocol"`` a new study with the
 protocol only; ``mode="data"`` with its participants, visits, trials, responses, answers and
-robot summaries as well (through :func:`app.services.study_data.write_study_frames`), so its
+robot summaries as well (through :func:`app.services.frame_writer.write_study_frames`), so its
 statistics are those of the bundle. Unsafe or damaged bundles are refused before anything is
 written: paths outside the bundle, oversized members, missing or unreadable members, a file
 whose SHA-256 differs from the manifest, a protocol whose hash differs from the one recorded.
@@ -38,11 +38,11 @@ from app.errors import Conflict, InvalidInput, PayloadTooLarge
 from app.models import Study, User
 from app.models.types import check_slug
 from app.services import exports as export_service
-from app.services.frames import load_study_frames, protocol_sha256
+from app.services.frame_loader import load_study_frames, protocol_sha256
+from app.services.frame_writer import write_study_frames
 from app.services.protocols import export_document, validate_protocol
 from app.services.statistics import filter_frames, render_statistics, statistics_of_frames
 from app.services.studies import create_study_with_protocol
-from app.services.study_data import write_study_frames
 
 __all__ = [
     "BUNDLE_SCHEMA",

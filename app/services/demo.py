@@ -7,8 +7,8 @@ from sqlmodel import Session, select
 from analysis.synthetic import synthetic_study
 from app.models import Participant, Study
 from app.models.study import StudyCreate
+from app.services.frame_writer import write_synthetic_study
 from app.services.studies import DEFAULT_TEMPLATE, create_study
-from app.services.study_data import write_synthetic_study
 
 DEMO_SLUG = "demo"
 DEMO_NAME = "Demo: carton task (paper replication)"

@@ -54,7 +54,7 @@ from app.models import (
     TrialStatus,
 )
 from app.services import participants as participant_service
-from app.services.frames import (
+from app.services.frame_loader import (
     StudyInstruments,
     answer_frame_columns,
     iter_answer_batches,

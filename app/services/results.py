@@ -30,7 +30,7 @@ from app.models import (
     Trial,
 )
 from app.models.base import utcnow
-from app.services.frames import load_study_frames
+from app.services.frame_loader import load_study_frames
 from app.services.statistics import MIN_SECONDS_PER_ITEM, study_statistics_for
 
 logger = logging.getLogger(__name__)

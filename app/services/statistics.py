@@ -26,7 +26,7 @@ from analysis import frames as tidy, quality
 from analysis.report import study_statistics, to_html, to_latex
 from app.errors import InvalidInput
 from app.models import ParticipantStatus, SessionStatus, Study
-from app.services.frames import StudyFrames, load_study_frames
+from app.services.frame_loader import StudyFrames, load_study_frames
 
 __all__ = [
     "MIN_SECONDS_PER_ITEM",

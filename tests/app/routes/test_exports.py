@@ -14,7 +14,7 @@ from analysis.synthetic import PAPER_TABLE_II
 from app.models import AnswerCorrection, Study
 from app.services import exports as export_service
 from app.services.demo import load_demo_study
-from app.services.frames import study_instrument_set
+from app.services.frame_loader import study_instrument_set
 from tests import factories
 
 

@@ -10,9 +10,9 @@ from analysis.synthetic import HH_TARGETS, PAPER_TABLE_II, synthetic_study
 from app.errors import Conflict
 from app.models import Participant, Response, RobotSummary, Study
 from app.services.demo import DEMO_PARTICIPANTS, DEMO_SEED, DEMO_SLUG, load_demo_study
-from app.services.frames import load_study_frames
+from app.services.frame_loader import load_study_frames
+from app.services.frame_writer import SYNTHETIC_ROBOT_ID, write_study_frames
 from app.services.statistics import study_statistics_for
-from app.services.study_data import SYNTHETIC_ROBOT_ID, write_study_frames
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ from sqlmodel import Session
 
 from analysis import frames as tidy
 from app.models import AnswerCorrection
-from app.services.frames import iter_answer_batches, load_study_frames, study_instrument_set
+from app.services.frame_loader import iter_answer_batches, load_study_frames, study_instrument_set
 from app.services.robot_metrics import NO_SUMMARY_REASON
 from tests import factories
 

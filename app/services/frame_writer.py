@@ -2,8 +2,8 @@
 
 :func:`write_study_frames` takes the frames of :mod:`analysis.frames` (as
 :func:`analysis.synthetic.synthetic_study` makes them, or as a bundle's datasets read back) and
-stores them as the models a real visit produces, so :func:`app.services.frames.load_study_frames`
-gives the same frames back:
+stores them as the models a real visit produces, so
+:func:`app.services.frame_loader.load_study_frames` gives the same frames back:
 
 * each participant, then one visit per ``session_id`` (status from ``session_status`` when the
   trials carry it, else completed) with one block per ``block_index``;
@@ -50,7 +50,7 @@ from app.models import (
     User,
 )
 from app.services.audit import record_event
-from app.services.frames import StudyInstruments, study_instrument_set
+from app.services.frame_loader import StudyInstruments, study_instrument_set
 from app.services.protocols import study_protocol
 from app.services.studies import freeze_protocol, study_conditions
 
