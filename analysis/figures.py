@@ -3,6 +3,8 @@
 Every function returns a :class:`plotly.graph_objects.Figure` built from a tidy DataFrame
 (usually the output of :mod:`analysis.stats`); none of them shows or saves anything, so the
 server can embed the figure as JSON and a notebook can call ``fig.show()``.
+:func:`study_figures` draws them all from the statistics document
+(:func:`analysis.statistics.study_statistics`): the report's figures and the live page's.
 
 Colours are fixed per condition code (:data:`CONDITION_COLORS`), so SNL has the same colour in
 every figure of every study, whichever conditions a figure happens to contain. Conditions and
@@ -13,11 +15,15 @@ alone.
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Sequence
+from collections.abc import Hashable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import plotly.graph_objects as go
+
+from analysis._checks import require_columns
+from analysis.frames import TRIAL_STATUS_COMPLETED
 
 __all__ = [
     "CONDITION_COLORS",
@@ -30,6 +36,7 @@ __all__ = [
     "factor_means_figure",
     "metric_distribution_figure",
     "metric_means_figure",
+    "study_figures",
 ]
 
 #: Order in which the reference paper reports the methods; HH (human-human) is the control.
@@ -145,10 +152,34 @@ def _resolve_order(
     return condition_order(values)
 
 
-def _check_columns(data: pd.DataFrame, columns: Sequence[Hashable]) -> None:
-    missing = [c for c in columns if c not in data.columns]
-    if missing:
-        raise KeyError(f"column(s) not in data: {missing}")
+def _mean_se_bar(
+    descr: pd.DataFrame,
+    measure: str,
+    *,
+    by: str,
+    order: Sequence[Hashable],
+    digits: int,
+    **bar: Any,
+) -> go.Bar:
+    """A bar per condition of ``order``: the mean of ``measure``, its SE as error bar, n on hover.
+
+    ``bar`` (name, marker, ...) goes to :class:`plotly.graph_objects.Bar` as is; a condition
+    without a row of ``measure`` gets no bar.
+    """
+    rows = descr[descr["metric"] == measure].set_index(by).reindex(order)
+    se = rows["se"].to_numpy(dtype=float)
+    n = rows["n"].to_numpy(dtype=float) if "n" in rows else np.full(len(order), np.nan)
+    return go.Bar(
+        x=[str(c) for c in order],
+        y=rows["mean"].to_numpy(dtype=float),
+        error_y={"type": "data", "array": se, "visible": True, "color": _OUTLINE},
+        customdata=np.column_stack([se, n]),
+        hovertemplate=(
+            f"{measure}<br>%{{x}}: %{{y:.{digits}f}} ± %{{customdata[0]:.{digits}f}} (SE)"
+            "<br>n = %{customdata[1]}<extra></extra>"
+        ),
+        **bar,
+    )
 
 
 def factor_means_figure(
@@ -195,27 +226,21 @@ def factor_means_figure(
     >>> [t.name for t in fig.data], list(fig.data[0].x)
     (['Warmth', 'Competence'], ['TDP', 'HH'])
     """
-    _check_columns(descr, ["metric", by, "mean", "se"])
+    require_columns(descr, ["metric", by, "mean", "se"], name="descr")
     missing = [f for f in factors if f not in set(descr["metric"])]
     if missing:
         raise ValueError(f"factor(s) not in descr['metric']: {missing}")
     order = _resolve_order(descr[by], condition_order)
     fig = go.Figure()
     for factor in factors:
-        rows = descr[descr["metric"] == factor].set_index(by).reindex(order)
-        se = rows["se"].to_numpy(dtype=float)
-        n = rows["n"].to_numpy(dtype=float) if "n" in rows else np.full(len(order), np.nan)
         fig.add_trace(
-            go.Bar(
+            _mean_se_bar(
+                descr,
+                factor,
+                by=by,
+                order=order,
+                digits=2,
                 name=factor.capitalize(),
-                x=[str(c) for c in order],
-                y=rows["mean"].to_numpy(dtype=float),
-                error_y={"type": "data", "array": se, "visible": True, "color": _OUTLINE},
-                customdata=np.column_stack([se, n]),
-                hovertemplate=(
-                    f"{factor}<br>%{{x}}: %{{y:.2f}} ± %{{customdata[0]:.2f}} (SE)"
-                    "<br>n = %{customdata[1]}<extra></extra>"
-                ),
                 marker={
                     "color": FACTOR_COLORS.get(factor.lower()),
                     "line": {"color": _OUTLINE, "width": 1},
@@ -272,7 +297,7 @@ def metric_distribution_figure(
     >>> [(t.name, t.marker.color) for t in fig.data]
     [('SNL', '#0072B2'), ('TDP', '#009E73')]
     """
-    _check_columns(trials, [by, metric])
+    require_columns(trials, [by, metric], name="trials")
     order = _resolve_order(trials[by], condition_order)
     values = trials[metric].astype("float64")
     fig = go.Figure()
@@ -358,7 +383,7 @@ def metric_means_figure(
     """
     from plotly.subplots import make_subplots  # only this figure needs it
 
-    _check_columns(descr, ["metric", by, "mean", "se"])
+    require_columns(descr, ["metric", by, "mean", "se"], name="descr")
     if not metrics:
         raise ValueError("metrics must name at least one metric")
     order = _resolve_order(descr[by], condition_order)
@@ -371,20 +396,14 @@ def metric_means_figure(
     )
     colors = [condition_color(code, order) for code in order]
     for index, metric in enumerate(metrics):
-        part = descr[descr["metric"] == metric].set_index(by).reindex(order)
-        se = part["se"].to_numpy(dtype=float)
-        n = part["n"].to_numpy(dtype=float) if "n" in part else np.full(len(order), np.nan)
         fig.add_trace(
-            go.Bar(
+            _mean_se_bar(
+                descr,
+                metric,
+                by=by,
+                order=order,
+                digits=3,
                 name=metric,
-                x=[str(c) for c in order],
-                y=part["mean"].to_numpy(dtype=float),
-                error_y={"type": "data", "array": se, "visible": True, "color": _OUTLINE},
-                customdata=np.column_stack([se, n]),
-                hovertemplate=(
-                    f"{metric}<br>%{{x}}: %{{y:.3f}} ± %{{customdata[0]:.3f}} (SE)"
-                    "<br>n = %{customdata[1]}<extra></extra>"
-                ),
                 marker={"color": colors, "line": {"color": _OUTLINE, "width": 1}},
                 showlegend=False,
             ),
@@ -436,7 +455,7 @@ def correlation_heatmap(
     >>> fig.data[0].z.tolist(), list(fig.data[0].x)
     ([[-0.7, 0.15]], ['R_haza', 'R_dist'])
     """
-    _check_columns(corr_table, ["x", "y", value])
+    require_columns(corr_table, ["x", "y", value], name="corr_table")
     xs = list(x_order) if x_order is not None else list(dict.fromkeys(corr_table["x"]))
     ys = list(y_order) if y_order is not None else list(dict.fromkeys(corr_table["y"]))
     grid = corr_table.pivot_table(index="y", columns="x", values=value, aggfunc="first")
@@ -463,3 +482,74 @@ def correlation_heatmap(
         yaxis={"autorange": "reversed"},
     )
     return fig
+
+
+def study_figures(
+    statistics: Mapping[str, Any], *, trials: pd.DataFrame | None = None
+) -> dict[str, go.Figure]:
+    """The report's plotly figures, built from the statistics document.
+
+    Parameters
+    ----------
+    statistics : mapping
+        Output of :func:`analysis.statistics.study_statistics`.
+    trials : pandas.DataFrame, optional
+        The trials frame; adds one distribution figure per metric (the statistics hold
+        summaries only, not every trial).
+
+    Returns
+    -------
+    dict of str to plotly.graph_objects.Figure
+        In display order:
+
+        * ``factor_means``: Fig. 3, normalised factor means ± SE per condition
+          (:func:`factor_means_figure`).
+        * ``metric_means``: the robot-centered metrics' means ± SE per condition, one panel
+          each (:func:`metric_means_figure`).
+        * ``correlations_pearson``, ``correlations_rm``: Table III as heatmaps of Pearson r
+          and the repeated-measures r (:func:`correlation_heatmap`).
+        * ``distribution_<metric>``, with ``trials``: completed trials per condition
+          (:func:`metric_distribution_figure`), for metrics with data.
+    """
+    order = list(statistics["conditions"])
+    factors = list(statistics["factors"])
+    out: dict[str, go.Figure] = {}
+    # A table row without a value (no data yet for that cell) draws nothing; a figure with no
+    # value at all is left out, so the page can say "No data yet" instead of empty axes.
+    table_2 = pd.DataFrame(statistics["table_2"])
+    if not table_2.empty:
+        table_2 = table_2[table_2["mean"].notna()]
+    if not table_2.empty:
+        factor_rows = table_2[table_2["group"] == "factor"].assign(
+            metric=lambda t: t["metric"].str.removesuffix("_norm")
+        )
+        if not factor_rows.empty:
+            shown = [f for f in factors if f in set(factor_rows["metric"])]
+            out["factor_means"] = factor_means_figure(
+                factor_rows, factors=shown, condition_order=order
+            )
+        metric_rows = table_2[table_2["group"] == "metric"]
+        if not metric_rows.empty:
+            out["metric_means"] = metric_means_figure(
+                metric_rows, metrics=list(statistics["metrics"]), condition_order=order
+            )
+    table_3 = pd.DataFrame(statistics["table_3"])
+    if not table_3.empty:
+        table_3 = table_3.assign(y=table_3["y"].str.removesuffix("_norm"))
+        for key, value in (("correlations_pearson", "pearson_r"), ("correlations_rm", "rm_r")):
+            if table_3[value].isna().all():
+                continue
+            out[key] = correlation_heatmap(
+                table_3.astype({value: float}),
+                value=value,
+                x_order=list(statistics["metrics"]),
+                y_order=factors,
+            )
+    if trials is not None:
+        completed = trials[trials["status"] == TRIAL_STATUS_COMPLETED]
+        for metric in statistics["metrics"]:
+            if metric in completed and completed[metric].notna().any():
+                out[f"distribution_{metric}"] = metric_distribution_figure(
+                    completed, metric, condition_order=order
+                )
+    return out

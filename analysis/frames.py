@@ -1,8 +1,8 @@
 """The tidy frames every layer of hcbench exchanges: their columns, checks and derivations.
 
 Five frames describe a study. The database loaders produce them, the synthetic generator
-(:mod:`analysis.synthetic`) produces them, the statistics (:mod:`analysis.report`) and the
-exports read them:
+(:mod:`analysis.synthetic`) produces them, the statistics (:mod:`analysis.statistics`) and
+the exports read them:
 
 ============== ====================== ============================================================
 frame          one row per            built by
@@ -16,9 +16,10 @@ robot_baselines robot-alone run       the loader
 
 Every column is listed with its type, unit and meaning in :data:`COLUMNS` (and
 :func:`codebook`), so the export codebook and these checks cannot drift apart. The
-``check_*`` functions raise :class:`ValueError` naming what is wrong; extra columns are
-allowed everywhere. Column names are fixed here; the analysis functions take them as
-defaults.
+``check_*`` functions raise :class:`ValueError` naming what is wrong (its subclass
+:class:`analysis._checks.FrameError` for a missing column, an empty id or a repeated one);
+extra columns are allowed everywhere. Column names are fixed here; the analysis functions
+take them as defaults.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from analysis.rcm import METRICS, _require_columns, _require_values, trial_metrics
+from analysis._checks import require_columns, require_unique, require_values
+from analysis.rcm import METRICS, trial_metrics
 from analysis.scoring import factor_scores, pivot_factor_scores
 
 __all__ = [
@@ -312,9 +314,9 @@ def check_answers(answers: pd.DataFrame) -> None:
     ValueError
         Naming the missing columns, the empty id column, or a repeated (response, item).
     """
-    _require_columns(answers, ANSWER_COLUMNS, "answers")
-    _require_values(
-        answers, ("response_id", "participant", "condition", "instrument", "item"), "answers"
+    require_columns(answers, ANSWER_COLUMNS, name="answers")
+    require_values(
+        answers, ("response_id", "participant", "condition", "instrument", "item"), name="answers"
     )
     repeated = answers.duplicated(subset=["response_id", "item"])
     if repeated.any():
@@ -332,9 +334,9 @@ def check_responses(responses: pd.DataFrame, factors: Iterable[str] = ()) -> Non
     ValueError
         Naming the missing columns or a repeated ``response_id``.
     """
-    _require_columns(responses, (*RESPONSE_COLUMNS, *factor_columns(factors)), "responses")
-    _require_values(responses, ("response_id", "participant", "condition"), "responses")
-    _require_unique(responses, "response_id", "responses")
+    require_columns(responses, (*RESPONSE_COLUMNS, *factor_columns(factors)), name="responses")
+    require_values(responses, ("response_id", "participant", "condition"), name="responses")
+    require_unique(responses, "response_id", name="responses")
 
 
 def check_trial_inputs(trials: pd.DataFrame) -> None:
@@ -345,9 +347,11 @@ def check_trial_inputs(trials: pd.DataFrame) -> None:
     ValueError
         Naming the missing columns, a repeated ``trial_id``, or an unknown ``condition_kind``.
     """
-    _require_columns(trials, TRIAL_INPUT_COLUMNS, "trials")
-    _require_values(trials, ("trial_id", "participant", "condition", "condition_kind"), "trials")
-    _require_unique(trials, "trial_id", "trials")
+    require_columns(trials, TRIAL_INPUT_COLUMNS, name="trials")
+    require_values(
+        trials, ("trial_id", "participant", "condition", "condition_kind"), name="trials"
+    )
+    require_unique(trials, "trial_id", name="trials")
     kinds = set(pd.unique(trials["condition_kind"])) - set(_CONDITION_KINDS)
     if kinds:
         raise ValueError(f"trials.condition_kind must be 'robot' or 'human', found {sorted(kinds)}")
@@ -362,7 +366,7 @@ def check_trials(trials: pd.DataFrame, factors: Iterable[str] = ()) -> None:
         As :func:`check_trial_inputs`, or naming missing metric or factor columns.
     """
     check_trial_inputs(trials)
-    _require_columns(trials, (*TRIAL_COLUMNS, *factor_columns(factors, raw=False)), "trials")
+    require_columns(trials, (*TRIAL_COLUMNS, *factor_columns(factors, raw=False)), name="trials")
 
 
 def check_participants(participants: pd.DataFrame) -> None:
@@ -373,9 +377,9 @@ def check_participants(participants: pd.DataFrame) -> None:
     ValueError
         Naming the missing columns or a repeated participant.
     """
-    _require_columns(participants, PARTICIPANT_COLUMNS, "participants")
-    _require_values(participants, ("participant",), "participants")
-    _require_unique(participants, "participant", "participants")
+    require_columns(participants, PARTICIPANT_COLUMNS, name="participants")
+    require_values(participants, ("participant",), name="participants")
+    require_unique(participants, "participant", name="participants")
 
 
 def check_robot_baselines(robot_baselines: pd.DataFrame) -> None:
@@ -386,7 +390,7 @@ def check_robot_baselines(robot_baselines: pd.DataFrame) -> None:
     ValueError
         Naming the missing columns or the rows without a proper flag.
     """
-    _require_columns(robot_baselines, ROBOT_BASELINE_COLUMNS, "robot_baselines")
+    require_columns(robot_baselines, ROBOT_BASELINE_COLUMNS, name="robot_baselines")
     flags = robot_baselines["valid"]
     bad = ~flags.isin([True, False])
     if bad.any():
@@ -567,13 +571,13 @@ def trials_with_scores(
     [0.75, 0.75]
     """
     keys = list(_BLOCK_KEY_COLUMNS)
-    _require_columns(trials, [*keys, "condition"], "trials")
+    require_columns(trials, [*keys, "condition"], name="trials")
     if factors is None:
         factors = [
             c for c in responses.columns if f"{c}_norm" in responses.columns and c not in keys
         ]
     norm = factor_columns(factors, raw=False)
-    _require_columns(responses, [*keys, "condition", *norm], "responses")
+    require_columns(responses, [*keys, "condition", *norm], name="responses")
 
     # A response outside any block (no block_index) has no trials to join.
     blocks = responses[[*keys, "condition", *norm]].dropna(subset=keys)
@@ -636,12 +640,6 @@ def _scale_of(
         bounds = scale
     low, high = bounds
     return low, high
-
-
-def _require_unique(frame: pd.DataFrame, column: str, name: str) -> None:
-    repeated = frame[column][frame[column].duplicated()]
-    if not repeated.empty:
-        raise ValueError(f"{name}.{column} must be unique; repeated: {repeated.head(5).tolist()}")
 
 
 def _as_list(values: Iterable[str], name: str) -> list[str]:

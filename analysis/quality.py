@@ -12,10 +12,12 @@ belongs in the study report.
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
+
+from analysis._checks import require_columns
 
 __all__ = [
     "ROBOT_METRICS",
@@ -28,14 +30,6 @@ __all__ = [
 
 #: The six robot-centered metrics a robot trial is expected to report.
 ROBOT_METRICS: tuple[str, ...] = ("R_extra_r", "R_extra_h", "R_dist", "R_succ", "R_haza", "R_dec")
-
-
-def _check_columns(data: pd.DataFrame, columns: Sequence[Hashable]) -> None:
-    if not isinstance(data, pd.DataFrame):
-        raise TypeError(f"expected a pandas DataFrame, got {type(data).__name__}")
-    missing = [c for c in columns if c not in data.columns]
-    if missing:
-        raise KeyError(f"column(s) not in data: {missing}")
 
 
 def _flag_column(reasons: Sequence[str | None]) -> pd.Series:
@@ -91,7 +85,7 @@ def straightlining(
     0        a        4           1  straight-lining: all 4 answers are 5
     1        b        4           4                                   NaN
     """
-    _check_columns(answers, [response, value])
+    require_columns(answers, [response, value], name="answers")
     grouped = answers.groupby(response, sort=False, observed=True, dropna=True)[value]
     out = pd.DataFrame(
         {
@@ -161,7 +155,7 @@ def fast_responses(
     0        a              0.50  fast: 0.50 s per item (< 1 s)
     1        b              5.28                            NaN
     """
-    _check_columns(responses, [response, duration, n_items])
+    require_columns(responses, [response, duration, n_items], name="responses")
     if min_seconds_per_item <= 0:
         raise ValueError("min_seconds_per_item must be positive")
     secs = pd.to_numeric(responses[duration], errors="coerce").astype("float64")
@@ -239,7 +233,7 @@ def trials_without_robot_metrics(
     2      3          1  R_dist  missing robot metrics: R_dist
     """
     metrics = [metrics] if isinstance(metrics, str) else list(metrics)
-    _check_columns(trials, [trial, *([condition] if condition is not None else [])])
+    require_columns(trials, [trial, *([condition] if condition is not None else [])], name="trials")
     present = trials.reindex(columns=metrics)  # absent columns become all-NaN
     missing_mask = present.isna().to_numpy().copy()  # to_numpy may be a read-only view
     if condition is not None:
@@ -319,7 +313,7 @@ def aborted_trials(
     0      1  completed                               NaN
     1      2    aborted  status 'aborted' (not completed)
     """
-    _check_columns(trials, [trial, status])
+    require_columns(trials, [trial, status], name="trials")
     ok = {s.casefold() for s in completed}
 
     def reason(value: object) -> str | None:

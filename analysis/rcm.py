@@ -25,6 +25,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 
+from analysis._checks import require_columns, require_unique, require_values
+
 __all__ = [
     "DEFAULT_STOP_SPEED_MPS",
     "METRICS",
@@ -815,8 +817,8 @@ def robot_baselines(baselines: pd.DataFrame) -> pd.DataFrame:
       condition scenario  baseline_time_s  baseline_distance_m  n_runs
     0       SNL  passing             62.0                 12.2       2
     """
-    _require_columns(baselines, _BASELINE_COLUMNS, frame_name="baselines")
-    _require_values(baselines, ("condition", "scenario", "valid"), frame_name="baselines")
+    require_columns(baselines, _BASELINE_COLUMNS, name="baselines")
+    require_values(baselines, ("condition", "scenario", "valid"), name="baselines")
     valid_flags = baselines["valid"]
     if not valid_flags.isin([True, False]).all():
         raise ValueError("baselines.valid must hold True or False for every run")
@@ -915,11 +917,9 @@ def trial_metrics(trials: pd.DataFrame, baselines: pd.DataFrame) -> pd.DataFrame
     >>> trial_metrics(trials, runs).loc[0, list(METRICS)].tolist()
     [0.75, 0.9, 0.96, 1.0, 0.25, 0.5]
     """
-    _require_columns(trials, TRIAL_COLUMNS, frame_name="trials")
-    _require_values(trials, ("trial_id", "condition", "scenario", "condition_kind"), "trials")
-    duplicated = trials["trial_id"][trials["trial_id"].duplicated()]
-    if not duplicated.empty:
-        raise ValueError(f"trials.trial_id must be unique; repeated: {sorted(set(duplicated))}")
+    require_columns(trials, TRIAL_COLUMNS, name="trials")
+    require_values(trials, ("trial_id", "condition", "scenario", "condition_kind"), name="trials")
+    require_unique(trials, "trial_id", name="trials")
     unknown_kinds = sorted({str(k) for k in trials["condition_kind"]} - set(_CONDITION_KINDS))
     if unknown_kinds:
         raise ValueError(f"trials.condition_kind must be 'robot' or 'human', found {unknown_kinds}")
@@ -1356,7 +1356,7 @@ def condition_metrics(
     group_columns = [by] if isinstance(by, str) else list(by)
     if not group_columns:
         raise ValueError("by must name at least one column")
-    _require_columns(trial_metrics_df, (*group_columns, *METRICS), frame_name="trial_metrics_df")
+    require_columns(trial_metrics_df, (*group_columns, *METRICS), name="trial_metrics_df")
 
     rows = []
     for key, group in trial_metrics_df.groupby(group_columns, sort=True, observed=True):
@@ -1416,20 +1416,3 @@ def metric_codebook() -> pd.DataFrame:
             "description": [METRIC_DESCRIPTIONS[m] for m in METRICS],
         }
     )
-
-
-def _require_columns(frame: pd.DataFrame, columns: Iterable[str], frame_name: str) -> None:
-    if not isinstance(frame, pd.DataFrame):
-        raise ValueError(f"{frame_name} must be a pandas DataFrame, got {type(frame).__name__}")
-    missing = [column for column in columns if column not in frame.columns]
-    if missing:
-        raise ValueError(f"{frame_name} is missing column(s) {missing}")
-
-
-def _require_values(frame: pd.DataFrame, columns: Iterable[str], frame_name: str) -> None:
-    for column in columns:
-        empty = frame[column].isna()
-        if empty.any():
-            rows = frame.index[empty].tolist()
-            more = f" and {len(rows) - 5} more" if len(rows) > 5 else ""
-            raise ValueError(f"{frame_name}.{column} is empty in row(s) {rows[:5]}{more}")

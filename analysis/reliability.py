@@ -102,32 +102,25 @@ def cronbach_alpha_by_factor(
     if not 0 < ci < 1:
         raise ValueError(f"ci must be between 0 and 1, got {ci}")
     group_columns = _as_column_list(groups)
-    data = _keyed_answers(
-        answers,
-        item_factors,
-        response=response,
-        item=item,
-        value=value,
-        group_columns=group_columns,
-        reverse_items=reverse_items,
+    matrices = _factor_matrices_by_group(
+        answers, item_factors, group_columns, reverse_items, response, item, value
     )
     rows = []
-    for group_key, group_data in _split_by_groups(data, group_columns):
-        for factor, matrix in _factor_matrices(group_data, item_factors, response, item, value):
-            if nan_policy == "listwise":
-                matrix = matrix.dropna(how="any")
-            alpha, ci_low, ci_high = _cronbach_alpha(matrix, nan_policy=nan_policy, ci=ci)
-            rows.append(
-                {
-                    **dict(zip(group_columns, group_key, strict=True)),
-                    "factor": factor,
-                    "alpha": alpha,
-                    "ci_low": ci_low,
-                    "ci_high": ci_high,
-                    "n_responses": matrix.shape[0],
-                    "n_items": matrix.shape[1],
-                }
-            )
+    for group, factor, matrix in matrices:
+        if nan_policy == "listwise":
+            matrix = matrix.dropna(how="any")
+        alpha, ci_low, ci_high = _cronbach_alpha(matrix, nan_policy=nan_policy, ci=ci)
+        rows.append(
+            {
+                **group,
+                "factor": factor,
+                "alpha": alpha,
+                "ci_low": ci_low,
+                "ci_high": ci_high,
+                "n_responses": matrix.shape[0],
+                "n_items": matrix.shape[1],
+            }
+        )
     columns = [*group_columns, "factor", "alpha", "ci_low", "ci_high", "n_responses", "n_items"]
     return pd.DataFrame(rows, columns=columns)
 
@@ -197,31 +190,24 @@ def item_total_correlations(
     2      f    c        0.857             0.941  4
     """
     group_columns = _as_column_list(groups)
-    data = _keyed_answers(
-        answers,
-        item_factors,
-        response=response,
-        item=item,
-        value=value,
-        group_columns=group_columns,
-        reverse_items=reverse_items,
+    matrices = _factor_matrices_by_group(
+        answers, item_factors, group_columns, reverse_items, response, item, value
     )
     rows = []
-    for group_key, group_data in _split_by_groups(data, group_columns):
-        for factor, matrix in _factor_matrices(group_data, item_factors, response, item, value):
-            complete = matrix.dropna(how="any")
-            for item_id in complete.columns:
-                others = complete.drop(columns=item_id)
-                rows.append(
-                    {
-                        **dict(zip(group_columns, group_key, strict=True)),
-                        "factor": factor,
-                        item: item_id,
-                        "r_item_rest": _pearson(complete[item_id], others),
-                        "alpha_if_deleted": _cronbach_alpha(others, nan_policy="listwise")[0],
-                        "n": complete.shape[0],
-                    }
-                )
+    for group, factor, matrix in matrices:
+        complete = matrix.dropna(how="any")
+        for item_id in complete.columns:
+            others = complete.drop(columns=item_id)
+            rows.append(
+                {
+                    **group,
+                    "factor": factor,
+                    item: item_id,
+                    "r_item_rest": _pearson(complete[item_id], others),
+                    "alpha_if_deleted": _cronbach_alpha(others, nan_policy="listwise")[0],
+                    "n": complete.shape[0],
+                }
+            )
     columns = [*group_columns, "factor", item, "r_item_rest", "alpha_if_deleted", "n"]
     return pd.DataFrame(rows, columns=columns)
 
@@ -244,6 +230,35 @@ def _keyed_answers(
     is_reverse = data[item].isin(reverse)
     data.loc[is_reverse, value] = -data.loc[is_reverse, value]
     return data
+
+
+def _factor_matrices_by_group(
+    answers: pd.DataFrame,
+    item_factors: Mapping[str, str],
+    group_columns: list[str],
+    reverse_items: Iterable[str],
+    response: str,
+    item: str,
+    value: str,
+) -> Iterator[tuple[dict[str, object], str, pd.DataFrame]]:
+    """Per group and factor: the group's key columns, the factor, its response x item matrix.
+
+    The answers are validated and reverse-keyed (:func:`_keyed_answers`) before the first
+    matrix is yielded, so a malformed input raises as soon as the iteration starts.
+    """
+    data = _keyed_answers(
+        answers,
+        item_factors,
+        response=response,
+        item=item,
+        value=value,
+        group_columns=group_columns,
+        reverse_items=reverse_items,
+    )
+    for group_key, group_data in _split_by_groups(data, group_columns):
+        group = dict(zip(group_columns, group_key, strict=True))
+        for factor, matrix in _factor_matrices(group_data, item_factors, response, item, value):
+            yield group, factor, matrix
 
 
 def _split_by_groups(

@@ -13,6 +13,8 @@ from typing import TypeVar
 import numpy as np
 import pandas as pd
 
+from analysis._checks import require_columns
+
 __all__ = ["factor_scores", "normalize_score", "pivot_factor_scores", "reverse_score"]
 
 ScoreLike = TypeVar("ScoreLike", float, np.ndarray, pd.Series)
@@ -219,7 +221,7 @@ def pivot_factor_scores(scores: pd.DataFrame, *, response: str = "response_id") 
        response_id  warmth  discomfort  warmth_norm  discomfort_norm
     0            1     8.0         1.5        0.875           0.0625
     """
-    _require_columns(scores, [response, "factor", "score", "score_norm"])
+    require_columns(scores, [response, "factor", "score", "score_norm"], name="scores")
     if scores.duplicated(subset=[response, "factor"]).any():
         raise ValueError(f"scores has more than one row for some ({response}, factor) pair")
     responses = pd.unique(scores[response])
@@ -260,11 +262,9 @@ def _validated_answers(
     Shared by :mod:`analysis.scoring` and :mod:`analysis.reliability` so both reject the
     same malformed input with the same messages. Not part of the public API.
     """
-    if not isinstance(answers, pd.DataFrame):
-        raise TypeError(f"answers must be a pandas DataFrame, not {type(answers).__name__}")
+    require_columns(answers, [response, item, value, *required], name="answers")
     if not item_factors:
         raise ValueError("item_factors is empty")
-    _require_columns(answers, [response, item, value, *required])
     unknown = sorted(map(str, set(answers[item].unique()) - set(item_factors)))
     if unknown:
         raise ValueError(f"item(s) not in item_factors: {unknown}")
@@ -304,12 +304,6 @@ def _response_level_columns(
         return candidates
     distinct = data.groupby(response, sort=False, observed=True)[candidates].nunique(dropna=False)
     return [c for c in candidates if (distinct[c] <= 1).all()]
-
-
-def _require_columns(frame: pd.DataFrame, columns: Iterable[str]) -> None:
-    missing = [c for c in dict.fromkeys(columns) if c not in frame.columns]
-    if missing:
-        raise ValueError(f"missing column(s) {missing}; got {list(frame.columns)}")
 
 
 def _check_scale(scale_min: float, scale_max: float) -> None:

@@ -8,7 +8,8 @@ unused levels) and names the output columns. The one-way tests are computed in c
 numpy and scipy, giving the numbers pingouin gives (the tests compare them with pingouin,
 statsmodels and scipy) without its per-call overhead: the full statistics of a 20-participant
 study take a fraction of a second, those of 20,000 participants seconds (``bench/statistics.py``).
-Power uses :func:`pingouin.power_rm_anova`, adjustment :func:`pingouin.multicomp`.
+P-value adjustment uses :func:`pingouin.multicomp`; the sample size for a target power is
+:mod:`analysis.power`.
 
 Shared conventions
 ------------------
@@ -33,13 +34,15 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from collections.abc import Hashable, Mapping, Sequence
-from typing import Any, Literal
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import pingouin as pg
 import scipy.stats
+
+from analysis._checks import require_columns
 
 __all__ = [
     "aggregate_repeats",
@@ -49,26 +52,12 @@ __all__ = [
     "descriptives",
     "friedman_table",
     "posthoc_table",
-    "power_table",
-    "required_sample_size",
     "rm_anova_table",
 ]
-
-# Upper bound pingouin uses when solving power_rm_anova for n.
-_MAX_SAMPLE_SIZE = 1_000_000
-
 
 # --------------------------------------------------------------------------------------------
 # Input helpers
 # --------------------------------------------------------------------------------------------
-
-
-def _check_columns(data: pd.DataFrame, columns: Sequence[Hashable]) -> None:
-    if not isinstance(data, pd.DataFrame):
-        raise TypeError(f"data must be a pandas DataFrame, got {type(data).__name__}")
-    missing = [c for c in columns if c not in data.columns]
-    if missing:
-        raise KeyError(f"column(s) not in data: {missing}")
 
 
 def _as_float(series: pd.Series) -> pd.Series:
@@ -132,7 +121,7 @@ def aggregate_repeats(
     3            2       TDP    0.70
     """
     dvs = _dv_list(dvs)
-    _check_columns(data, [subject, within, *dvs])
+    require_columns(data, [subject, within, *dvs], name="data")
     frame = data[[subject, within]].copy()
     for dv in dvs:
         frame[dv] = _as_float(data[dv])
@@ -247,7 +236,7 @@ def anova_table(
     0  warmth    0.26           2          6  13.0  0.007  0.812  9
     """
     dvs = _dv_list(dvs)
-    _check_columns(data, [between, *dvs])
+    require_columns(data, [between, *dvs], name="data")
     rows = []
     for dv in dvs:
         frame = pd.DataFrame({between: data[between], dv: _as_float(data[dv])}).dropna()
@@ -385,7 +374,7 @@ def rm_anova_table(
     0  warmth  40.3846    2    6  0.0003  0.9309           4
     """
     dvs = _dv_list(dvs)
-    _check_columns(data, [subject, within, *dvs])
+    require_columns(data, [subject, within, *dvs], name="data")
     rows = []
     wides = _complete_wides(data, dvs, within, subject)
     for dv in dvs:
@@ -569,7 +558,7 @@ def friedman_table(
     0  discomfort  4.667   2  0.097  0.778           3
     """
     dvs = _dv_list(dvs)
-    _check_columns(data, [subject, within, *dvs])
+    require_columns(data, [subject, within, *dvs], name="data")
     rows = []
     wides = _complete_wides(data, dvs, within, subject)
     for dv in dvs:
@@ -696,7 +685,7 @@ def posthoc_table(
     2  TDP  CADRL      7.833   0.01  4
     """
     dvs = _dv_list(dvs)
-    _check_columns(data, [subject, within, *dvs])
+    require_columns(data, [subject, within, *dvs], name="data")
     columns = [
         "metric",
         "A",
@@ -935,12 +924,12 @@ def descriptives(
     """
     dvs = _dv_list(dvs)
     if subject is not None:
-        _check_columns(data, [by, subject, *dvs])
+        require_columns(data, [by, subject, *dvs], name="data")
         frame = aggregate_repeats(data, dvs, within=by, subject=subject)
         if isinstance(data[by].dtype, pd.CategoricalDtype):
             frame[by] = frame[by].astype(data[by].dtype)
     else:
-        _check_columns(data, [by, *dvs])
+        require_columns(data, [by, *dvs], name="data")
         frame = pd.DataFrame({by: data[by]})
         for dv in dvs:
             frame[dv] = _as_float(data[dv])
@@ -1100,7 +1089,7 @@ def correlation_table(
     0  R_haza  warmth  6     -0.962 -0.975       2
     """
     xs, ys = _dv_list(xs), _dv_list(ys)
-    _check_columns(data, [*xs, *ys, *([subject] if subject is not None else [])])
+    require_columns(data, [*xs, *ys, *([subject] if subject is not None else [])], name="data")
     columns = {c: _as_float(data[c]).to_numpy() for c in dict.fromkeys([*xs, *ys])}
     if subject is not None:
         subject_codes = pd.factorize(data[subject])[0]  # -1 where the subject is missing
@@ -1198,7 +1187,7 @@ def demographics(
     >>> d["n"], d["gender"], d["age"]["mean"], d["age"]["n_missing"]
     (4, {'man': 2, 'prefer not to say': 1, 'woman': 1}, 27.333333333333332, 1)
     """
-    _check_columns(participants, [age, gender])
+    require_columns(participants, [age, gender], name="participants")
     genders = participants[gender].astype("object")
     blank = genders.map(lambda v: isinstance(v, str) and not v.strip())
     genders = genders.mask(blank).dropna()
@@ -1221,218 +1210,3 @@ def demographics(
             "n_missing": len(participants) - n_age,
         },
     }
-
-
-# --------------------------------------------------------------------------------------------
-# Power
-# --------------------------------------------------------------------------------------------
-
-
-def _pingouin_eta2(eta2_partial: float, n_conditions: int, corr: float) -> float:
-    """Partial eta² of a repeated-measures ANOVA → the eta² that power_rm_anova expects.
-
-    pingouin (like G*Power's default) defines :math:`f = \\sigma_m / \\sigma` on the raw scale
-    and uses the noncentrality :math:`\\lambda = f^2 n m \\varepsilon / (1 - \\rho)`. A partial
-    eta² from an RM-ANOVA has the subject variance already removed:
-    :math:`f_p^2 = \\eta_p^2 / (1 - \\eta_p^2) = m f^2 / ((m - 1)(1 - \\rho))`. Hence
-    :math:`f^2 = f_p^2 (m - 1)(1 - \\rho) / m` and :math:`\\eta^2 = f^2 / (1 + f^2)`.
-    """
-    f2_partial = eta2_partial / (1.0 - eta2_partial)
-    f2 = f2_partial * (n_conditions - 1) * (1.0 - corr) / n_conditions
-    return f2 / (1.0 + f2)
-
-
-def _required_n(
-    eta2_partial: float,
-    n_conditions: int,
-    power: float,
-    alpha: float,
-    corr: float,
-    epsilon: float,
-) -> tuple[int | None, str | None]:
-    if n_conditions < 2:
-        raise ValueError(f"n_conditions must be at least 2, got {n_conditions}")
-    if not 0 < power < 1:
-        raise ValueError(f"power must be in (0, 1), got {power}")
-    if not 0 < alpha < 1:
-        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
-    if not -1 < corr < 1:
-        raise ValueError(f"corr must be in (-1, 1), got {corr}")
-    if not 0 < epsilon <= 1:
-        raise ValueError(f"epsilon must be in (0, 1], got {epsilon}")
-    if eta2_partial is None or not math.isfinite(eta2_partial):
-        return None, "effect size is missing"
-    if eta2_partial <= 0:
-        return None, "effect size is 0: no sample size reaches the target power"
-    if eta2_partial >= 1:
-        return None, "effect size is 1: no sampling error to overcome"
-    eta2 = _pingouin_eta2(eta2_partial, n_conditions, corr)
-    kwargs = {"eta_squared": eta2, "m": n_conditions, "alpha": alpha, "corr": corr}
-    kwargs["epsilon"] = epsilon
-    # power_rm_anova solves for n in [2, 1e6]; outside that bracket it returns NaN.
-    if pg.power_rm_anova(n=2, **kwargs) >= power:
-        return 2, None
-    if pg.power_rm_anova(n=_MAX_SAMPLE_SIZE, **kwargs) < power:
-        return None, f"more than {_MAX_SAMPLE_SIZE} subjects needed"
-    n = pg.power_rm_anova(power=power, **kwargs)
-    if not math.isfinite(n):
-        return None, "power equation could not be solved"
-    # Round before ceil so solver noise (15.9999999) does not add a subject.
-    return math.ceil(round(n, 6)), None
-
-
-def required_sample_size(
-    eta2_partial: float,
-    *,
-    n_conditions: int,
-    power: float = 0.8,
-    alpha: float = 0.05,
-    corr: float = 0.5,
-    epsilon: float = 1.0,
-) -> int | None:
-    """Subjects needed for a one-way repeated-measures ANOVA to reach ``power``.
-
-    Parameters
-    ----------
-    eta2_partial : float
-        Expected partial eta-squared (e.g. ``np2`` of :func:`rm_anova_table` from a pilot).
-    n_conditions : int
-        Number of repeated conditions :math:`m` (at least 2).
-    power : float
-        Target power :math:`1 - \\beta`.
-    alpha : float
-        Significance level.
-    corr : float
-        Average correlation :math:`\\rho` between repeated measures. Used to express the
-        effect in pingouin's terms; it cancels out of the result (see Notes).
-    epsilon : float
-        Sphericity correction :math:`\\varepsilon` in (0, 1] (e.g. ``eps_gg`` of a pilot).
-
-    Returns
-    -------
-    int or None
-        The smallest integer :math:`n \\ge 2` whose power reaches ``power``, or None when no
-        sample size does (effect size missing, 0 or 1, or more than 10⁶ subjects needed).
-
-    Notes
-    -----
-    :func:`pingouin.power_rm_anova` takes G*Power's raw-scale effect size
-    :math:`f^2 = \\eta^2 / (1 - \\eta^2)` and the noncentrality
-    :math:`\\lambda = f^2 n m \\varepsilon / (1 - \\rho)`, with
-    :math:`df_1 = (m - 1) \\varepsilon` and :math:`df_2 = (n - 1) df_1`. A partial eta-squared
-    from a repeated-measures ANOVA has subject variance removed:
-    :math:`f_p^2 = \\eta_p^2 / (1 - \\eta_p^2) = m f^2 / ((m - 1)(1 - \\rho))`. It is therefore
-    converted with :math:`f^2 = f_p^2 (m - 1)(1 - \\rho) / m` and passed as
-    :math:`\\eta^2 = f^2 / (1 + f^2)`, which gives :math:`\\lambda = f_p^2 n (m - 1)
-    \\varepsilon` (G*Power's "as in SPSS" option): the result does not depend on ``corr``.
-
-    Examples
-    --------
-    >>> from analysis.stats import required_sample_size
-    >>> required_sample_size(0.2, n_conditions=5)
-    14
-    >>> required_sample_size(0.0, n_conditions=5) is None
-    True
-    """
-    return _required_n(eta2_partial, n_conditions, power, alpha, corr, epsilon)[0]
-
-
-def power_table(
-    rm_table: pd.DataFrame,
-    n_conditions: int | None = None,
-    *,
-    power: float = 0.8,
-    alpha: float = 0.05,
-    corr: float = 0.5,
-    epsilon: float | Literal["observed"] = 1.0,
-) -> pd.DataFrame:
-    """Observed effect size and the sample size it would need, per metric.
-
-    Parameters
-    ----------
-    rm_table : pandas.DataFrame
-        Output of :func:`rm_anova_table` (columns ``metric``, ``np2``, ``df1``, ``eps_gg``,
-        ``n_subjects``).
-    n_conditions : int, optional
-        Number of conditions :math:`m`. None uses each metric's own ``df1 + 1`` (robot metrics
-        have no HH level, so they may have fewer conditions than the questionnaire factors).
-    power, alpha, corr : float
-        As in :func:`required_sample_size`.
-    epsilon : float or "observed"
-        Sphericity correction; ``"observed"`` uses each metric's ``eps_gg``.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per metric:
-
-        * ``metric``: metric name.
-        * ``np2``: observed partial eta-squared.
-        * ``n_subjects``: subjects the observed value is based on.
-        * ``n_conditions``: :math:`m` used.
-        * ``epsilon``: :math:`\\varepsilon` used.
-        * ``n_required``: :func:`required_sample_size` (nullable integer).
-        * ``note``: why ``n_required`` is missing; NA otherwise.
-
-    Notes
-    -----
-    An observed effect size from a small pilot is biased upwards and noisy; treat
-    ``n_required`` as a rough planning figure.
-
-    Examples
-    --------
-    >>> import pandas as pd
-    >>> from analysis.stats import power_table
-    >>> rm = pd.DataFrame(
-    ...     {"metric": ["warmth", "R_extra_h"], "np2": [0.2, 0.0], "df1": [4, 3],
-    ...      "eps_gg": [0.8, 0.9], "n_subjects": [20, 20]}
-    ... )
-    >>> table = power_table(rm)
-    >>> table[["metric", "np2", "n_conditions", "n_required"]]
-          metric  np2  n_conditions  n_required
-    0     warmth  0.2             5          14
-    1  R_extra_h  0.0             4        <NA>
-    >>> table.at[1, "note"]
-    'effect size is 0: no sample size reaches the target power'
-    """
-    _check_columns(rm_table, ["metric", "np2"])
-    rows = []
-    for rec in rm_table.to_dict("records"):
-        m = n_conditions
-        if m is None:
-            df1 = rec.get("df1")
-            m = int(df1) + 1 if df1 is not None and not pd.isna(df1) else None
-        eps = rec.get("eps_gg", np.nan) if epsilon == "observed" else epsilon
-        np2 = rec["np2"]
-        np2 = float(np2) if not pd.isna(np2) else math.nan
-        row: dict[str, Any] = {
-            "metric": rec["metric"],
-            "np2": np2,
-            "n_subjects": rec.get("n_subjects", pd.NA),
-            "n_conditions": m,
-            "epsilon": eps,
-            "n_required": None,
-            "note": None,
-        }
-        if math.isnan(np2):
-            upstream = rec.get("note")
-            row["note"] = "effect size is missing" + (
-                f" ({upstream})" if isinstance(upstream, str) else ""
-            )
-        elif m is None:
-            row["note"] = "number of conditions unknown"
-        elif pd.isna(eps):
-            row["note"] = "epsilon is missing"
-        else:
-            row["n_required"], row["note"] = _required_n(np2, m, power, alpha, corr, float(eps))
-        rows.append(row)
-    out = pd.DataFrame(rows)
-    return out.astype(
-        {
-            "n_required": "Int64",
-            "n_conditions": "Int64",
-            "epsilon": "float64",
-            "np2": "float64",
-            "note": "str",
-        }
-    )

@@ -1,7 +1,7 @@
 """Full study statistics for 20, 2,000 and 20,000 synthetic participants, against pingouin.
 
 For each size: generate a synthetic study (:func:`analysis.synthetic.synthetic_study`, not
-timed against the target), time :func:`analysis.report.study_statistics` (median of several
+timed against the target), time :func:`analysis.statistics.study_statistics` (median of several
 runs for the small sizes), measure its peak memory in separate runs (tracemalloc: what the
 call allocates; VmHWM after a reset: the process's peak RSS, frames included), then time
 pingouin's own calls on the same frames as the baseline: ``anova``, ``rm_anova``,
@@ -37,7 +37,7 @@ import pandas as pd
 import pingouin as pg
 
 from analysis.rcm import METRICS
-from analysis.report import study_statistics
+from analysis.statistics import study_statistics
 from analysis.synthetic import synthetic_study
 
 FACTORS = ("warmth", "competence", "discomfort")

@@ -21,8 +21,11 @@ from analysis.figures import (
     factor_means_figure,
     metric_distribution_figure,
     metric_means_figure,
+    study_figures,
 )
+from analysis.rcm import METRICS
 from analysis.stats import correlation_table, descriptives
+from tests.analysis.factories import CONDITIONS
 
 FACTORS = ["warmth", "competence", "discomfort"]
 
@@ -182,3 +185,32 @@ def test_correlation_heatmap_z_matches_table():
         rm.data[0].z[0],
         table.set_index(["y", "x"]).loc["discomfort", "rm_r"].loc[["R_haza", "R_dist"]],
     )
+
+
+# --- study_figures, from the statistics document -----------------------------------------------
+
+
+def test_study_figures_are_built_from_the_statistics(result, study):
+    figs = study_figures(result)
+    assert list(figs) == ["factor_means", "metric_means", "correlations_pearson", "correlations_rm"]
+    bars = figs["factor_means"].data
+    assert [t.name for t in bars] == ["Warmth", "Competence", "Discomfort"]
+    assert list(bars[0].x) == CONDITIONS
+    means = {(r["metric"], r["condition"]): r["mean"] for r in result["table_2"]}
+    assert list(bars[2].y) == pytest.approx([means[("discomfort_norm", c)] for c in CONDITIONS])
+    panels = figs["metric_means"].data
+    assert [t.name for t in panels] == list(METRICS)
+    haza = [means.get(("R_haza", c)) for c in CONDITIONS]  # None: no HH robot hazard
+    assert list(panels[4].y) == pytest.approx(
+        [float("nan") if v is None else v for v in haza], nan_ok=True
+    )
+    heat = figs["correlations_pearson"].data[0]
+    assert list(heat.x) == list(METRICS) and list(heat.y) == FACTORS
+    pair = {(r["x"], r["y"]): r["pearson_r"] for r in result["table_3"]}
+    assert heat.z[0][4] == pytest.approx(pair[("R_haza", "warmth_norm")])
+
+    with_trials = study_figures(result, trials=study.trials)
+    assert [k for k in with_trials if k.startswith("distribution_")] == [
+        f"distribution_{m}" for m in METRICS
+    ]
+    assert [t.name for t in with_trials["distribution_R_dec"].data] == CONDITIONS[:4]

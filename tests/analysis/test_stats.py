@@ -26,40 +26,11 @@ from analysis.stats import (
     descriptives,
     friedman_table,
     posthoc_table,
-    power_table,
-    required_sample_size,
     rm_anova_table,
 )
+from tests.analysis.factories import CONDITIONS, long_study_frame
 
-CONDITIONS = ["SNL", "TDP", "CADRL", "MB", "HH"]
 ROBOT = ["SNL", "TDP", "CADRL", "MB"]
-
-
-def make_study(n_participants: int = 8, trials_per_block: int = 1, seed: int = 0) -> pd.DataFrame:
-    """Long frame like an hcbench export: participant × condition (× trial), RoSAS factors on
-    0..1 and two robot metrics, which HH (no robot) does not have."""
-    rng = np.random.default_rng(seed)
-    effect = {"SNL": 0.0, "TDP": 0.05, "CADRL": -0.15, "MB": 0.0, "HH": 0.3}
-    rows = []
-    for p in range(1, n_participants + 1):
-        person = rng.normal(0, 0.08)
-        for c in CONDITIONS:
-            for t in range(trials_per_block):
-                robot = c != "HH"
-                rows.append(
-                    {
-                        "participant": f"P{p:02d}",
-                        "condition": c,
-                        "trial": t,
-                        "warmth": 0.45 + effect[c] + person + rng.normal(0, 0.05),
-                        "competence": 0.6 + effect[c] + person + rng.normal(0, 0.05),
-                        "R_dist": 0.95 + rng.normal(0, 0.02) if robot else np.nan,
-                        "R_haza": 0.6 - effect[c] + rng.normal(0, 0.05) if robot else np.nan,
-                    }
-                )
-    df = pd.DataFrame(rows)
-    df["condition"] = pd.Categorical(df["condition"], categories=CONDITIONS)
-    return df
 
 
 def test_docstring_examples_run():
@@ -107,7 +78,7 @@ def test_anova_table_by_hand():
 
 
 def test_anova_table_matches_scipy_f_oneway_with_missing_values():
-    df = make_study(n_participants=10)
+    df = long_study_frame(n_participants=10)
     df.loc[[0, 7, 13], "warmth"] = np.nan
     table = anova_table(df, ["warmth", "R_haza"]).set_index("metric")
 
@@ -150,7 +121,7 @@ def test_anova_table_degenerate_metrics_give_nan_rows():
 
 
 def test_rm_anova_matches_statsmodels_anovarm():
-    df = make_study(n_participants=8)
+    df = long_study_frame(n_participants=8)
     table = rm_anova_table(df, ["warmth", "R_haza"]).set_index("metric")
     for metric in ["warmth", "R_haza"]:
         sub = df.dropna(subset=[metric]).copy()
@@ -168,7 +139,7 @@ def test_rm_anova_matches_statsmodels_anovarm():
 
 
 def test_rm_anova_averages_repeated_rows_like_statsmodels_aggregate_mean():
-    df = make_study(n_participants=6, trials_per_block=2, seed=3)
+    df = long_study_frame(n_participants=6, trials_per_block=2, seed=3)
     row = rm_anova_table(df, ["competence"]).iloc[0]
     ref = (
         AnovaRM(
@@ -242,7 +213,7 @@ def test_rm_anova_mauchly_matches_pingouin_sphericity_docstring():
 
 
 def test_rm_anova_complete_cases_are_per_metric():
-    df = make_study(n_participants=8)
+    df = long_study_frame(n_participants=8)
     # P01 loses one warmth rating; their R_haza stays complete.
     df.loc[(df["participant"] == "P01") & (df["condition"] == "TDP"), "warmth"] = np.nan
     table = rm_anova_table(df, ["warmth", "R_haza"]).set_index("metric")
@@ -257,13 +228,13 @@ def test_rm_anova_complete_cases_are_per_metric():
 
 
 def test_rm_anova_degenerate_input_gives_nan_row_with_note():
-    df = make_study(n_participants=1)
+    df = long_study_frame(n_participants=1)
     row = rm_anova_table(df, ["warmth"]).iloc[0]
     assert math.isnan(row["F"])
     assert "fewer than 2 subjects" in row["note"]
     assert row["n_subjects"] == 1
 
-    flat = make_study(n_participants=4).assign(warmth=0.5)
+    flat = long_study_frame(n_participants=4).assign(warmth=0.5)
     assert rm_anova_table(flat, ["warmth"]).at[0, "note"] == "zero residual variance"
 
 
@@ -271,7 +242,7 @@ def test_rm_anova_degenerate_input_gives_nan_row_with_note():
 
 
 def test_friedman_matches_scipy_with_ties_and_missing_subject():
-    df = make_study(n_participants=9, seed=5)
+    df = long_study_frame(n_participants=9, seed=5)
     df["rating"] = np.round(df["warmth"] * 4)  # coarse ratings: many ties
     df.loc[3, "rating"] = np.nan  # drops that participant (complete cases)
     row = friedman_table(df, ["rating"]).iloc[0]
@@ -304,7 +275,7 @@ def test_kendalls_w_by_hand():
 
 
 def test_friedman_all_ties_gives_nan_not_exception():
-    df = make_study(n_participants=4).assign(warmth=1.0)
+    df = long_study_frame(n_participants=4).assign(warmth=1.0)
     row = friedman_table(df, ["warmth"]).iloc[0]
     assert math.isnan(row["W"])
     assert "same value" in row["note"]
@@ -326,7 +297,7 @@ def holm(pvalues: list[float]) -> list[float]:
 
 
 def test_posthoc_holm_matches_manual_correction_of_scipy_ttest_rel():
-    df = make_study(n_participants=8, seed=2)
+    df = long_study_frame(n_participants=8, seed=2)
     res = posthoc_table(df, ["warmth"])
     wide = df.pivot_table(index="participant", columns="condition", values="warmth", observed=True)
     pairs = list(zip(res["A"], res["B"], strict=True))
@@ -371,7 +342,7 @@ def test_posthoc_wilcoxon_matches_scipy_and_hand_rank_biserial():
 def test_posthoc_wilcoxon_matches_pingouin_pairwise_tests_on_five_conditions():
     # reference: pingouin 0.7.0 pairwise_tests(parametric=False, padjust="holm") for W and p,
     # pingouin.wilcoxon for the rank-biserial correlation, on the same wide data
-    df = make_study(n_participants=12, seed=5)
+    df = long_study_frame(n_participants=12, seed=5)
     res = posthoc_table(df, ["warmth"], parametric=False)
     ref = pg.pairwise_tests(
         data=df,
@@ -420,7 +391,7 @@ def test_wilcoxon_signed_rank_matches_scipy_on_every_method_path(n, kind):
 
 
 def test_posthoc_uses_complete_cases_and_skips_uncomputable_metrics():
-    df = make_study(n_participants=6)
+    df = long_study_frame(n_participants=6)
     df.loc[(df["participant"] == "P02") & (df["condition"] == "MB"), "R_dist"] = np.nan
     df["empty"] = np.nan
     res = posthoc_table(df, ["R_dist", "empty"])
@@ -474,7 +445,7 @@ def test_descriptives_by_hand_with_nan_and_unused_category():
 
 
 def test_descriptives_subject_means_count_subjects_not_trials():
-    df = make_study(n_participants=5, trials_per_block=2)
+    df = long_study_frame(n_participants=5, trials_per_block=2)
     per_trial = descriptives(df, ["warmth"]).set_index("condition")
     per_subject = descriptives(df, ["warmth"], subject="participant").set_index("condition")
     assert per_trial.at["SNL", "n"] == 10
@@ -490,7 +461,7 @@ def test_descriptives_subject_means_count_subjects_not_trials():
 
 
 def test_correlations_match_scipy_with_pairwise_deletion():
-    df = make_study(n_participants=8)
+    df = long_study_frame(n_participants=8)
     df.loc[[1, 2], "warmth"] = np.nan
     table = correlation_table(df, ["R_haza", "R_dist"], ["warmth", "competence"])
     assert list(zip(table["x"], table["y"], strict=True)) == [
@@ -694,66 +665,3 @@ def test_demographics_counts_genders_as_given_and_summarises_age():
 def test_demographics_without_ages():
     d = demographics(pd.DataFrame({"age": [None], "gender": ["woman"]}))
     assert d["age"] == {"n": 0, "mean": None, "sd": None, "min": None, "max": None, "n_missing": 1}
-
-
-# --- power ------------------------------------------------------------------------------------
-
-
-def test_required_sample_size_matches_pingouin_power_rm_anova():
-    np2, m, corr, eps = 0.14, 5, 0.5, 0.8
-    # Convert partial eta² to pingouin's raw-scale eta² (see required_sample_size Notes).
-    f2 = np2 / (1 - np2) * (m - 1) * (1 - corr) / m
-    # reference: pingouin.power_rm_anova called directly
-    n_pg = pg.power_rm_anova(
-        eta_squared=f2 / (1 + f2), m=m, power=0.8, alpha=0.05, corr=corr, epsilon=eps
-    )
-    assert required_sample_size(np2, n_conditions=m, corr=corr, epsilon=eps) == math.ceil(n_pg)
-
-
-def test_required_sample_size_pingouin_documented_example():
-    # reference: pingouin 0.7.0 power_rm_anova docstring: eta_squared 0.1, m 3, power 0.8,
-    # corr 0.5 → n 15.9979. That raw-scale eta² is a partial eta² of
-    # f_p² = f² m / ((m - 1)(1 - corr)) = (0.1 / 0.9) * 3 / (2 * 0.5) = 1/3 → np2 = 0.25.
-    assert required_sample_size(0.25, n_conditions=3) == 16
-
-
-def test_required_sample_size_is_the_smallest_n_with_enough_power():
-    # Independent check with scipy's noncentral F: lambda = f_p² n (m - 1) eps.
-    np2, m = 0.2, 5
-    f2p = np2 / (1 - np2)
-
-    def power(n: int) -> float:
-        df1, df2 = m - 1, (n - 1) * (m - 1)
-        crit = scipy.stats.f.ppf(0.95, df1, df2)
-        return scipy.stats.ncf.sf(crit, df1, df2, f2p * n * (m - 1))
-
-    n = required_sample_size(np2, n_conditions=m)
-    assert power(n) >= 0.8 > power(n - 1)
-    # The assumed correlation cancels out when starting from a partial eta².
-    assert required_sample_size(np2, n_conditions=m, corr=0.1) == n
-    assert required_sample_size(np2, n_conditions=m, corr=0.9) == n
-
-
-def test_required_sample_size_edge_cases():
-    assert required_sample_size(0.0, n_conditions=4) is None
-    assert required_sample_size(float("nan"), n_conditions=4) is None
-    assert required_sample_size(0.95, n_conditions=4) == 2  # enough power at the minimum n
-    with pytest.raises(ValueError):
-        required_sample_size(0.1, n_conditions=1)
-
-
-def test_power_table_from_rm_anova_table():
-    df = make_study(n_participants=8)
-    df["zero"] = 1.0
-    rm = rm_anova_table(df, ["warmth", "R_haza", "zero"])
-    table = power_table(rm).set_index("metric")
-    assert table.at["warmth", "n_conditions"] == 5
-    assert table.at["R_haza", "n_conditions"] == 4  # no HH for robot metrics
-    assert table.at["warmth", "n_required"] == required_sample_size(rm.at[0, "np2"], n_conditions=5)
-    assert table.at["warmth", "np2"] == rm.at[0, "np2"]
-    assert pd.isna(table.at["zero", "n_required"])
-    assert table.at["zero", "note"] == "effect size is missing (zero residual variance)"
-
-    observed = power_table(rm, 5, epsilon="observed").set_index("metric")
-    assert observed.at["warmth", "epsilon"] == rm.at[0, "eps_gg"]
-    assert observed.at["R_haza", "n_conditions"] == 5

@@ -1,4 +1,5 @@
-"""Tests for analysis.report: what goes into each table, JSON safety, the LaTeX and HTML output.
+"""Tests for analysis.statistics: what goes into each table of the statistics document, and
+its JSON safety.
 
 The statistics themselves are tested in test_stats.py; here a few are recomputed with another
 tool (statsmodels, scipy, pingouin: named at each assertion) to show the right data went in.
@@ -9,7 +10,6 @@ from __future__ import annotations
 import doctest
 import json
 import math
-import re
 
 import numpy as np
 import pingouin as pg
@@ -17,59 +17,21 @@ import pytest
 import scipy.stats
 from statsmodels.stats.anova import AnovaRM
 
-import analysis.report
-from analysis import report, stats
+import analysis.statistics
+from analysis.html_report import to_html
+from analysis.latex import to_latex
+from analysis.power import required_sample_size
 from analysis.rcm import METRICS
-from analysis.report import (
-    MISSING_DATA_POLICY,
-    figures,
-    html_tables,
-    study_statistics,
-    to_html,
-    to_latex,
-)
+from analysis.statistics import MISSING_DATA_POLICY, study_statistics
 from analysis.synthetic import ROSAS_ITEM_FACTORS, synthetic_study
+from tests.analysis.factories import CONDITIONS, rows_by, statistics_of
 
 FACTORS = ["warmth", "competence", "discomfort"]
 NORM = [f"{f}_norm" for f in FACTORS]
-CONDITIONS = ["SNL", "TDP", "CADRL", "MB", "HH"]
-SHA = "0123456789abcdef" * 4
-
-
-@pytest.fixture(scope="module")
-def study():
-    return synthetic_study(20, seed=4)
-
-
-@pytest.fixture(scope="module")
-def result(study):
-    return run(study)
-
-
-@pytest.fixture(scope="module")
-def html(result, study):
-    return to_html(
-        result, title="Carton task <pilot> & co", protocol_sha256=SHA, trials=study.trials
-    )
-
-
-def run(study, **kwargs):
-    return study_statistics(
-        study.answers,
-        study.responses,
-        study.trials,
-        study.participants,
-        instrument_factors=study.instrument_factors,
-        **kwargs,
-    )
-
-
-def rows_by(table, key="metric"):
-    return {row[key]: row for row in table}
 
 
 def test_docstring_examples_run():
-    result = doctest.testmod(analysis.report, optionflags=doctest.NORMALIZE_WHITESPACE)
+    result = doctest.testmod(analysis.statistics, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted >= 3
     assert result.failed == 0
 
@@ -199,22 +161,20 @@ def test_planning_uses_observed_effects_or_the_assumed_ones(result, study):
     plan = result["planning"]
     rows = rows_by(plan["rows"])
     warmth = rows_by(result["rm_anova"])["warmth_norm"]
-    # reference: stats.required_sample_size (pingouin.power_rm_anova) with the same inputs
-    assert rows["warmth_norm"]["n_required"] == stats.required_sample_size(
+    # reference: required_sample_size (pingouin.power_rm_anova) with the same inputs
+    assert rows["warmth_norm"]["n_required"] == required_sample_size(
         warmth["np2"], n_conditions=5, epsilon=warmth["eps_gg"]
     )
     factor_needs = [rows[f]["n_required"] for f in NORM]
     assert plan["n_required_max"] == max(factor_needs)
 
-    assumed = run(study, assumed_np2={"warmth": 0.06})["planning"]
+    assumed = statistics_of(study, assumed_np2={"warmth": 0.06})["planning"]
     row = rows_by(assumed["rows"])["warmth_norm"]
     assert row["np2_source"] == "assumed" and row["np2"] == 0.06
-    assert row["n_required"] == stats.required_sample_size(
-        0.06, n_conditions=5, epsilon=warmth["eps_gg"]
-    )
+    assert row["n_required"] == required_sample_size(0.06, n_conditions=5, epsilon=warmth["eps_gg"])
     assert assumed["n_required_max"] == row["n_required"] > plan["n_required_max"]
     with pytest.raises(ValueError, match="unknown factors or metrics"):
-        run(study, assumed_np2={"happiness": 0.1})
+        statistics_of(study, assumed_np2={"happiness": 0.1})
 
 
 def test_missing_data_is_complete_cases_per_metric(study):
@@ -260,7 +220,7 @@ def test_output_is_plain_json_without_nan(result):
 
 def test_degenerate_studies_give_notes_not_errors():
     tiny = synthetic_study(2, seed=1, n_aborted_trials=0, n_fast_responses=0)
-    result = run(tiny)
+    result = statistics_of(tiny)
     assert_plain_json(result)
     table_3 = rows_by(result["table_3"], "x")
     assert table_3["R_haza"]["note"] == "rm_corr needs at least 3 subjects (2)"
@@ -292,18 +252,18 @@ def test_synthetic_flag_comes_from_the_frames_unless_given(study):
     assert (
         study_statistics(*args, instrument_factors=study.instrument_factors)["synthetic"] is False
     )
-    assert run(study, synthetic=False)["synthetic"] is False
+    assert statistics_of(study, synthetic=False)["synthetic"] is False
 
 
 def test_condition_order_sets_the_order_and_may_list_a_planned_condition(study):
     order = ["HH", "MB", "CADRL", "TDP", "SNL", "ORCA"]
-    result = run(study, condition_order=order)
+    result = statistics_of(study, condition_order=order)
     assert result["conditions"] == order and result["robot_conditions"] == order[1:5]
     cells = {(r["metric"], r["condition"]): r["n"] for r in result["table_2"]}
     assert cells[("warmth_norm", "ORCA")] == 0  # planned, not run yet: kept, with n = 0
     assert [r["condition"] for r in result["table_2"][:6]] == order
     with pytest.raises(ValueError, match=r"leaves out conditions in the data: \['SNL'\]"):
-        run(study, condition_order=["HH", "MB", "CADRL", "TDP"])
+        statistics_of(study, condition_order=["HH", "MB", "CADRL", "TDP"])
 
 
 def test_frames_are_checked_first(study):
@@ -315,144 +275,3 @@ def test_frames_are_checked_first(study):
             study.participants,
             instrument_factors=study.instrument_factors,
         )
-
-
-# --- LaTeX -------------------------------------------------------------------------------------
-
-
-def test_latex_has_four_booktabs_tables_with_consistent_rows(result):
-    latex = to_latex(result)
-    tables = re.findall(r"\\begin\{table\}.*?\\end\{table\}", latex, flags=re.S)
-    assert len(tables) == 4
-    labels = [re.search(r"\\label\{([^}]*)\}", t).group(1) for t in tables]
-    assert labels == ["tab:anova", "tab:rm-anova", "tab:descriptives", "tab:correlations"]
-    for table in tables:
-        assert table.count(r"\toprule") == table.count(r"\bottomrule") == 1
-        align = re.search(r"\\begin\{tabular\}\{([lr]+)\}", table).group(1)
-        body = table.split(r"\toprule")[1].split(r"\bottomrule")[0]
-        for line in body.strip().splitlines():
-            if line.startswith((r"\midrule", r"\multicolumn")):
-                continue
-            assert line.endswith(r"\\"), line
-            assert line.count("&") == len(align) - 1, line
-        assert "Synthetic data." in table
-    assert "nan" not in latex.lower().replace("\\caption", "") and "None" not in latex
-
-
-def test_latex_cells_show_the_statistics(result):
-    latex = to_latex(result)
-    warmth = rows_by(result["table_1"])["warmth"]
-    assert f"Warmth & {warmth['sum_sq']:.3f} & 4, 95 & {warmth['F']:.3f} & $<$0.001" in latex
-    assert r"$R^{r}_{extra}$" in latex and r"$R_{haza}$" in latex
-    hh_dec = re.search(r"\$R_\{dec\}\$ &.*\\\\", latex.split("tab:descriptives")[1]).group(0)
-    assert hh_dec.removesuffix(r" \\").endswith("& --")  # no robot in HH
-    outside_math = re.sub(r"\$[^$]*\$", "", latex)
-    assert "_" not in outside_math.replace(r"\_", "")
-
-
-def test_latex_escapes_names():
-    fake = {
-        "conditions": ["A_1", "B&C"],
-        "factors": ["mood_score"],
-        "metrics": [],
-        "synthetic": False,
-        "table_1": [
-            {"metric": "mood_score", "sum_sq": 1.0, "df_between": 1, "df_within": 2, "F": 3.0,
-             "p": 0.2, "eta2": 0.5},
-        ],
-        "rm_anova": [],
-        "table_2": [{"metric": "mood_score_norm", "condition": "A_1", "mean": 0.5, "sd": None,
-                     "n": 1}],
-        "table_3": [],
-    }  # fmt: skip
-    latex = to_latex(fake)
-    assert r"A\_1 & B\&C" in latex and r"Mood score & 1.000" in latex
-    assert "0.50 & --" in latex
-
-
-# --- HTML --------------------------------------------------------------------------------------
-
-
-def test_html_is_one_offline_document(html):
-    assert html.startswith("<!DOCTYPE html>") and html.rstrip().endswith("</html>")
-    # plotly.js is inlined exactly once and nothing is fetched: no script or stylesheet URL.
-    assert len(re.findall(r"\* plotly\.js v\d", html)) == 1
-    assert not re.search(r"<script[^>]*\bsrc\s*=", html, flags=re.I)
-    assert not re.search(r"<link[^>]*href\s*=\s*[\"']?https?://", html, flags=re.I)
-    assert not re.search(r"@import\s+url\(\s*[\"']?https?://", html)
-
-
-def test_html_shows_the_study_and_every_section(html, result):
-    assert "<title>Carton task &lt;pilot&gt; &amp; co</title>" in html
-    assert f"<code>{SHA}</code>" in html
-    assert 'class="banner">Synthetic data.' in html
-    for section in ["sample", "missing-data", "reliability", "figure-3", "metric-means",
-                    "table-1", "rm-anova", "friedman", "posthoc", "table-2", "table-3",
-                    "distributions", "planning", "quality"]:  # fmt: skip
-        assert f'<section id="{section}">' in html
-    for name in ["factor_means", "metric_means", "correlations_pearson", "correlations_rm",
-                 "distribution_R_dec"]:  # fmt: skip
-        assert f'id="figure-{name}"' in html
-    assert f"<strong>{result['planning']['n_required_max']}</strong> participants" in html
-    assert html.count("<table") >= 12
-
-
-def test_html_tables_are_the_report_sections(html, result):
-    tables = html_tables(result)
-    assert list(tables) == ["sample", "missing-data", "alpha", "reliability", "table-1",
-                            "rm-anova", "friedman", "posthoc", "table-2", "table-3", "planning",
-                            "quality"]  # fmt: skip
-    warmth = next(r for r in result["reliability"]["alpha"] if r["factor"] == "warmth")
-    assert f"<td>Warmth</td><td>{warmth['alpha']:.3f}</td>" in tables["alpha"]  # the short form
-    for key, fragment in ((k, v) for k, v in tables.items() if k != "alpha"):
-        # The report is assembled from these very fragments, so the live page and the report
-        # cannot disagree.
-        assert f'<section id="{key}"><h2>' in html
-        assert fragment in html
-    first_row = result["table_1"][0]
-    assert f"<td>{first_row['df_between']}</td>" in tables["table-1"]
-    # Table II as in the paper: a row per measure, a column per condition, the mean first
-    warmth_tdp = next(
-        r for r in result["table_2"] if (r["metric"], r["condition"]) == ("warmth_norm", "TDP")
-    )
-    row = re.search(r"<tr><th>Warmth</th>(.*?)</tr>", tables["table-2"]).group(1)
-    cells = re.findall(r'<span class="mean">([^<]*)</span>', row)
-    assert len(cells) == len(CONDITIONS)
-    assert float(cells[CONDITIONS.index("TDP")]) == pytest.approx(warmth_tdp["mean"], abs=5e-4)
-    assert f"n {warmth_tdp['n']}" in row
-
-
-def test_html_refuses_a_malformed_protocol_hash(result):
-    with pytest.raises(ValueError, match="64 lowercase hexadecimal"):
-        to_html(result, title="x", protocol_sha256="ABC")
-    assert "not given" in to_html(result, title="x", protocol_sha256=None)
-
-
-# --- figures -----------------------------------------------------------------------------------
-
-
-def test_figures_are_built_from_the_statistics(result, study):
-    figs = figures(result)
-    assert list(figs) == ["factor_means", "metric_means", "correlations_pearson", "correlations_rm"]
-    bars = figs["factor_means"].data
-    assert [t.name for t in bars] == ["Warmth", "Competence", "Discomfort"]
-    assert list(bars[0].x) == CONDITIONS
-    means = {(r["metric"], r["condition"]): r["mean"] for r in result["table_2"]}
-    assert list(bars[2].y) == pytest.approx([means[("discomfort_norm", c)] for c in CONDITIONS])
-    panels = figs["metric_means"].data
-    assert [t.name for t in panels] == list(METRICS)
-    haza = [means.get(("R_haza", c)) for c in CONDITIONS]  # None: no HH robot hazard
-    assert list(panels[4].y) == pytest.approx(
-        [float("nan") if v is None else v for v in haza], nan_ok=True
-    )
-    heat = figs["correlations_pearson"].data[0]
-    assert list(heat.x) == list(METRICS) and list(heat.y) == FACTORS
-    pair = {(r["x"], r["y"]): r["pearson_r"] for r in result["table_3"]}
-    assert heat.z[0][4] == pytest.approx(pair[("R_haza", "warmth_norm")])
-
-    with_trials = figures(result, trials=study.trials)
-    assert [k for k in with_trials if k.startswith("distribution_")] == [
-        f"distribution_{m}" for m in METRICS
-    ]
-    assert [t.name for t in with_trials["distribution_R_dec"].data] == CONDITIONS[:4]
-    assert report.figures is figures

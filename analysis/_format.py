@@ -1,0 +1,86 @@
+"""Cell formatting shared by the LaTeX tables and the HTML report.
+
+Both render the same statistics document (:func:`analysis.statistics.study_statistics`), so a
+measure is named and a number rounded the same way in both: ``--`` stands for a missing value.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from analysis.rcm import METRICS
+
+__all__ = ["display_name", "integer", "number"]
+
+
+def display_name(name: Any) -> str:
+    """A column or flag name as a reader expects it; metric names stay as they are.
+
+    Parameters
+    ----------
+    name : object
+        A factor column (``warmth_norm``), a metric (``R_haza``), a flag kind
+        (``fast_response``) or None.
+
+    Returns
+    -------
+    str
+        ``_norm`` dropped, underscores as spaces, the first letter capitalised; a metric of
+        :data:`analysis.rcm.METRICS` unchanged; ``""`` for None.
+
+    Examples
+    --------
+    >>> display_name("warmth_norm"), display_name("fast_response"), display_name("R_extra_r")
+    ('Warmth', 'Fast response', 'R_extra_r')
+    """
+    if name is None:
+        return ""
+    text = str(name)
+    if text in METRICS:
+        return text
+    text = text.removesuffix("_norm").replace("_", " ")
+    return text[:1].upper() + text[1:]
+
+
+def number(value: Any, digits: int = 3) -> str:
+    """A number with ``digits`` decimals, or ``--`` for None.
+
+    Parameters
+    ----------
+    value : float or None
+        The number (None where the statistics document has no value).
+    digits : int
+        Decimals shown.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> number(0.12345), number(27.0, 1), number(None)
+    ('0.123', '27.0', '--')
+    """
+    if value is None:
+        return "--"
+    return f"{float(value):.{digits}f}"
+
+
+def integer(value: Any) -> str:
+    """A count or degrees of freedom as a whole number, or ``--`` for None.
+
+    Parameters
+    ----------
+    value : int, float or None
+        The value (a float such as ``95.0`` is shown without decimals).
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> integer(95.0), integer(None)
+    ('95', '--')
+    """
+    return "--" if value is None else str(int(value))

@@ -1,0 +1,218 @@
+"""The statistics document as LaTeX: Tables I-III and the repeated-measures ANOVA.
+
+:func:`to_latex` renders the output of :func:`analysis.statistics.study_statistics` as
+``table`` floats with booktabs rules, ready to paste into a paper; the metric names are
+typeset as in the reference paper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from analysis._format import display_name, integer, number
+from analysis.statistics import STATISTICS_SCHEMA
+
+__all__ = ["to_latex"]
+
+_METRIC_LATEX = {
+    "R_extra_r": r"$R^{r}_{extra}$",
+    "R_extra_h": r"$R^{h}_{extra}$",
+    "R_dist": r"$R_{dist}$",
+    "R_succ": r"$R_{succ}$",
+    "R_haza": r"$R_{haza}$",
+    "R_dec": r"$R_{dec}$",
+}
+
+
+def to_latex(statistics: Mapping[str, Any]) -> str:
+    """Tables I-III and the repeated-measures ANOVA as LaTeX ``table`` environments.
+
+    Parameters
+    ----------
+    statistics : mapping
+        Output of :func:`analysis.statistics.study_statistics`.
+
+    Returns
+    -------
+    str
+        Four ``table`` floats (labels ``tab:anova``, ``tab:rm-anova``, ``tab:descriptives``,
+        ``tab:correlations``) using booktabs rules (``\\usepackage{booktabs}``). Missing
+        values are ``--``; p-values below 0.001 are ``<0.001``; in Table III a star marks
+        p < 0.05. Names are escaped; metric names are typeset as in the paper.
+    """
+    conditions = [str(c) for c in statistics["conditions"]]
+    factors = list(statistics["factors"])
+    synthetic = " Synthetic data." if statistics.get("synthetic") else ""
+    parts = [
+        "% hcbench statistics (" + STATISTICS_SCHEMA + "); needs \\usepackage{booktabs}",
+        _latex_table(
+            caption="One-way ANOVA of each measure across conditions (factors on the raw "
+            "scale, robot-centered metrics over the robot conditions)." + synthetic,
+            label="tab:anova",
+            header=["Metric", "Sum Sq", "df", "$F$", "$p$", r"$\eta^2$"],
+            align="lrrrrr",
+            rows=[
+                [
+                    _latex_name(row["metric"]),
+                    number(row["sum_sq"]),
+                    _df(row["df_between"], row["df_within"]),
+                    number(row["F"]),
+                    _latex_p(row["p"]),
+                    number(row["eta2"]),
+                ]
+                for row in statistics["table_1"]
+            ],
+        ),
+        _latex_table(
+            caption="Repeated-measures ANOVA (Greenhouse--Geisser corrected $p$, partial "
+            r"$\eta^2$, $n$ participants with complete data)." + synthetic,
+            label="tab:rm-anova",
+            header=[
+                "Metric",
+                "$F$",
+                "df",
+                "$p$",
+                r"$\varepsilon_{GG}$",
+                "$p_{GG}$",
+                r"$\eta_p^2$",
+                "$n$",
+            ],
+            align="lrrrrrrr",
+            rows=[
+                [
+                    _latex_name(row["metric"]),
+                    number(row["F"]),
+                    _df(row["df1"], row["df2"]),
+                    _latex_p(row["p"]),
+                    number(row["eps_gg"]),
+                    _latex_p(row["p_gg"]),
+                    number(row["np2"]),
+                    integer(row["n_subjects"]),
+                ]
+                for row in statistics["rm_anova"]
+            ],
+        ),
+        _latex_table(
+            caption="Mean (SD) per condition over participants; factors normalised to "
+            f"[0, 1]; {_n_phrase(statistics['table_2'])}." + synthetic,
+            label="tab:descriptives",
+            header=["Metric", *map(_latex_escape, conditions)],
+            align="l" + "r" * len(conditions),
+            rows=_latex_descriptive_rows(statistics["table_2"], conditions),
+        ),
+        _latex_table(
+            caption="Correlation of the robot-centered metrics with the factors across "
+            "robot trials: Pearson $r$, then the repeated-measures correlation; "
+            r"$^{*}$\,$p < 0.05$." + synthetic,
+            label="tab:correlations",
+            header=["Factor", *(_latex_name(m) for m in statistics["metrics"])],
+            align="l" + "r" * len(statistics["metrics"]),
+            rows=_latex_correlation_rows(statistics, factors),
+        ),
+    ]
+    return "\n\n".join(parts) + "\n"
+
+
+def _latex_table(
+    *, caption: str, label: str, header: list[str], align: str, rows: list[list[str] | str]
+) -> str:
+    body = [r if isinstance(r, str) else " & ".join(r) + r" \\" for r in rows]
+    return "\n".join(
+        [
+            r"\begin{table}[t]",
+            r"\centering",
+            r"\caption{" + caption + "}",
+            r"\label{" + label + "}",
+            r"\begin{tabular}{" + align + "}",
+            r"\toprule",
+            " & ".join(header) + r" \\",
+            r"\midrule",
+            *body,
+            r"\bottomrule",
+            r"\end{tabular}",
+            r"\end{table}",
+        ]
+    )
+
+
+def _latex_descriptive_rows(
+    table_2: list[dict[str, Any]], conditions: list[str]
+) -> list[list[str]]:
+    cells: dict[str, dict[str, str]] = {}
+    for row in table_2:
+        value = "--" if row["mean"] is None else number(row["mean"], 2)
+        if row["mean"] is not None and row["sd"] is not None:
+            value += f" ({number(row['sd'], 2)})"
+        cells.setdefault(row["metric"], {})[str(row["condition"])] = value
+    return [
+        [_latex_name(metric), *(by.get(c, "--") for c in conditions)]
+        for metric, by in cells.items()
+    ]
+
+
+def _latex_correlation_rows(
+    statistics: Mapping[str, Any], factors: list[str]
+) -> list[list[str] | str]:
+    by_pair = {(row["y"], row["x"]): row for row in statistics["table_3"]}
+    metrics = list(statistics["metrics"])
+    rows: list[list[str] | str] = []
+    for title, value, p in (
+        ("Pearson", "pearson_r", "pearson_p"),
+        ("Repeated measures", "rm_r", "rm_p"),
+    ):
+        rows.append(r"\multicolumn{" + str(len(metrics) + 1) + r"}{l}{\emph{" + title + r"}} \\")
+        for factor in factors:
+            cells = []
+            for metric in metrics:
+                pair = by_pair.get((f"{factor}_norm", metric), {})
+                r = pair.get(value)
+                star = r"$^{*}$" if pair.get(p) is not None and pair[p] < 0.05 else ""
+                cells.append("--" if r is None else number(r) + star)
+            rows.append([_latex_name(factor), *cells])
+        if title == "Pearson":
+            rows.append(r"\midrule")
+    return rows
+
+
+def _latex_name(name: str) -> str:
+    if name in _METRIC_LATEX:
+        return _METRIC_LATEX[name]
+    return _latex_escape(display_name(name))
+
+
+def _latex_escape(text: str) -> str:
+    replacements = {
+        "\\": r"\textbackslash{}",
+        "&": r"\&",
+        "%": r"\%",
+        "$": r"\$",
+        "#": r"\#",
+        "_": r"\_",
+        "{": r"\{",
+        "}": r"\}",
+        "~": r"\textasciitilde{}",
+        "^": r"\textasciicircum{}",
+    }
+    return "".join(replacements.get(ch, ch) for ch in str(text))
+
+
+def _latex_p(p: float | None) -> str:
+    if p is None:
+        return "--"
+    return "$<$0.001" if p < 0.001 else number(p)
+
+
+def _n_phrase(table_2: list[dict[str, Any]]) -> str:
+    counts = sorted({row["n"] for row in table_2 if row["n"]})
+    if not counts:
+        return "no data"
+    if len(counts) == 1:
+        return f"$n = {counts[0]}$ participants per cell"
+    return f"$n = {counts[0]}$--${counts[-1]}$ participants per cell"
+
+
+def _df(first: Any, second: Any) -> str:
+    if first is None or second is None:
+        return "--"
+    return f"{int(first)}, {int(second)}"

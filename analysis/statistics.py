@@ -1,0 +1,471 @@
+"""A study's statistics as one JSON-ready document: the entry point of the report.
+
+:func:`study_statistics` takes the frames of :mod:`analysis.frames` and runs everything the
+paper reports, plus the within-subject tests it should have: reliability, Table I (one-way
+ANOVA), repeated-measures ANOVA, Friedman, post-hoc tests, Table II (descriptives), Table III
+(correlations), the sample, data-quality flags and the sample size for the target power. The
+maths lives in :mod:`analysis.stats`, :mod:`analysis.reliability`, :mod:`analysis.power` and
+:mod:`analysis.quality`; this module chooses the data for each table and states how
+(``missing_data``).
+
+The outputs read this document only: :func:`analysis.figures.study_figures` (the plotly
+figures), :func:`analysis.latex.to_latex` (Tables I-III) and :mod:`analysis.html_report` (the
+offline HTML report and the live page's tables).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from datetime import date, datetime
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from analysis import figures, quality, reliability, stats
+from analysis.frames import (
+    TRIAL_STATUS_COMPLETED,
+    check_answers,
+    check_participants,
+    check_responses,
+    check_trials,
+    factor_columns,
+    factors_of,
+)
+from analysis.power import power_table
+from analysis.rcm import METRICS
+
+__all__ = [
+    "MISSING_DATA_POLICY",
+    "STATISTICS_SCHEMA",
+    "data_quality",
+    "study_statistics",
+]
+
+#: Name and version of the document's layout, its ``schema`` key; bump it when keys change.
+STATISTICS_SCHEMA = "hcbench.statistics/1"
+
+#: Trial statuses of trials that have not happened yet; the quality checks skip them.
+PENDING_TRIAL_STATUSES: tuple[str, ...] = ("planned", "running")
+
+#: How every table treats missing data; repeated in the output so a reader of the JSON has it.
+MISSING_DATA_POLICY: tuple[str, ...] = (
+    "Only trials with status 'completed' are analysed; aborted or unfinished trials are "
+    "listed under data quality.",
+    "A factor score is the mean of the answered items of its factor; nothing is imputed.",
+    "Repeated rows of a participant in one condition (one trial per scenario) are averaged "
+    "before Table I, the repeated-measures tests and Table II, so n counts participants.",
+    "Robot-centered metrics are compared over the robot conditions only (condition_kind "
+    "'robot'); the human-human control's R_extra_h is reported in Table II. Questionnaire "
+    "factors are compared over all conditions.",
+    "Repeated-measures ANOVA, Friedman and post-hoc tests use complete cases per metric: a "
+    "participant missing a condition is left out of that metric only (n_subjects).",
+    "Table I treats participant x condition means as independent observations, as the "
+    "reference paper does; factors enter on their raw scale so the sums of squares compare "
+    "with the paper's.",
+    "Table III uses every completed robot trial with both values (pairwise deletion, n per "
+    "pair); rm_corr removes differences between participants.",
+    "Cronbach's alpha and item-total correlations use responses that answered every item of "
+    "the factor (listwise); responses of one participant in several conditions are pooled.",
+)
+
+_PLANNING_NOTE = (
+    "Participants needed for the target power in a one-way repeated-measures ANOVA with the "
+    "observed partial eta squared (or the value given in assumed_np2) and the observed "
+    "Greenhouse-Geisser epsilon; effect sizes from a small pilot are biased upwards, so "
+    "treat the numbers as a rough guide."
+)
+
+
+def study_statistics(
+    answers: pd.DataFrame,
+    responses: pd.DataFrame,
+    trials: pd.DataFrame,
+    participants: pd.DataFrame,
+    *,
+    instrument_factors: Mapping[str, Mapping[str, str]],
+    condition_order: Sequence[str] | None = None,
+    synthetic: bool | None = None,
+    power: float = 0.8,
+    alpha: float = 0.05,
+    assumed_np2: Mapping[str, float] | None = None,
+    min_seconds_per_item: float = 1.0,
+) -> dict[str, Any]:
+    """Every statistic of the study, as plain JSON-ready values.
+
+    Parameters
+    ----------
+    answers, responses, trials, participants : pandas.DataFrame
+        The frames of :mod:`analysis.frames` (checked with its ``check_*`` functions);
+        ``trials`` with the metrics and the ``<factor>_norm`` columns of its block.
+    instrument_factors : mapping
+        Instrument (``"id/version"``) -> item id -> factor id; the factors analysed are
+        :func:`analysis.frames.factors_of` of it.
+    condition_order : sequence of str, optional
+        Conditions in reporting order, every condition of the data included (a planned
+        condition without data yet may be listed); default the paper's order for known
+        codes (:func:`analysis.figures.condition_order`), then the others.
+    synthetic : bool, optional
+        Whether the data are synthetic; default ``attrs["synthetic"]`` of any frame.
+    power, alpha : float
+        Target power and significance level for the planning table.
+    assumed_np2 : mapping of str to float, optional
+        Partial eta squared to plan with instead of the observed one, per factor (``warmth``)
+        or metric (``R_haza``), e.g. from the literature before a pilot.
+    min_seconds_per_item : float
+        A questionnaire faster than this per item is flagged.
+
+    Returns
+    -------
+    dict
+        JSON-safe (no NaN or infinity: missing numbers are None; numpy types converted).
+        Tables are lists of row dicts; rows of factors and metrics carry ``group`` =
+        ``"factor"`` or ``"metric"``, factors are named by their ``<factor>_norm`` column
+        except in Table I (raw scale, ``<factor>``).
+
+        * ``schema``: :data:`STATISTICS_SCHEMA`; ``synthetic``: bool.
+        * ``conditions``, ``robot_conditions``, ``human_conditions``: codes in order.
+        * ``factors``: factor ids; ``metrics``: the six metric columns; ``instruments``:
+          instrument -> ``{"factors", "n_items"}``.
+        * ``n``: ``participants``, ``answers``, ``responses``, ``trials``,
+          ``trials_completed``, ``trials_robot_completed``, ``trials_excluded`` (not
+          completed, by status).
+        * ``missing_data``: :data:`MISSING_DATA_POLICY`.
+        * ``sample``: :func:`analysis.stats.demographics` plus ``status`` counts.
+        * ``reliability``: ``alpha`` (per instrument and factor: ``alpha, ci_low, ci_high,
+          n_responses, n_items``), ``alpha_by_condition`` (the same per condition) and
+          ``item_total`` (``r_item_rest, alpha_if_deleted, n`` per item).
+        * ``table_1``: :func:`analysis.stats.anova_table` rows (``sum_sq, df_between,
+          df_within, F, p, eta2, n, note``).
+        * ``rm_anova``: :func:`analysis.stats.rm_anova_table` rows (``F, df1, df2, p, p_gg,
+          eps_gg, sphericity, W_mauchly, p_mauchly, np2, n_subjects, note``).
+        * ``friedman``: :func:`analysis.stats.friedman_table` rows (``Q, df, p, W,
+          n_subjects, note``).
+        * ``posthoc``: ``paired_t`` and ``wilcoxon``, :func:`analysis.stats.posthoc_table`
+          rows (Holm within each metric).
+        * ``table_2``: :func:`analysis.stats.descriptives` rows (``metric, condition, mean,
+          sd, se, n``), n counting participants.
+        * ``table_3``: :func:`analysis.stats.correlation_table` rows (``x`` metric, ``y``
+          factor, ``n, pearson_r, pearson_p, spearman_rho, spearman_p, rm_r, rm_p, rm_dof,
+          note``).
+        * ``planning``: ``power``, ``alpha``, ``note``, ``rows``
+          (:func:`analysis.power.power_table` plus ``np2_source`` = ``"observed"`` or
+          ``"assumed"``) and ``n_required_max``, the largest ``n_required`` over the
+          factors (None if none is defined).
+        * ``quality``: ``counts`` per kind and ``flags`` (``kind, entity, reason``) from
+          :func:`analysis.quality.quality_flags`.
+
+    Raises
+    ------
+    ValueError
+        If a frame fails its check in :mod:`analysis.frames`, ``condition_order`` leaves out
+        a condition of the data, or ``assumed_np2`` names an unknown measure.
+
+    Examples
+    --------
+    >>> from analysis.synthetic import synthetic_study
+    >>> study = synthetic_study(20, seed=3)
+    >>> result = study_statistics(study.answers, study.responses, study.trials,
+    ...                           study.participants,
+    ...                           instrument_factors=study.instrument_factors)
+    >>> [row["metric"] for row in result["table_1"]][:4]
+    ['warmth', 'competence', 'discomfort', 'R_extra_r']
+    >>> result["synthetic"], result["n"]["participants"]
+    (True, 20)
+    """
+    factors = factors_of(instrument_factors)
+    raw, norm = list(factors), factor_columns(factors, raw=False)
+    check_answers(answers)
+    check_responses(responses, factors)
+    check_trials(trials, factors)
+    check_participants(participants)
+
+    order = _condition_order(responses, trials)
+    if condition_order is not None:
+        unlisted = sorted(set(order) - set(condition_order))
+        if unlisted:
+            raise ValueError(f"condition_order leaves out conditions in the data: {unlisted}")
+        order = list(condition_order)
+    kinds = trials.drop_duplicates("condition").set_index("condition")["condition_kind"]
+    robot_conditions = [c for c in order if kinds.get(c) == "robot"]
+    human_conditions = [c for c in order if kinds.get(c) == "human"]
+    as_condition = pd.CategoricalDtype(order)
+
+    scores = responses[["participant", "condition", *raw, *norm]].assign(
+        condition=responses["condition"].astype(as_condition)
+    )
+    completed = trials.loc[
+        trials["status"] == TRIAL_STATUS_COMPLETED,
+        ["participant", "condition", "condition_kind", *METRICS, *norm],
+    ]
+    completed = completed.assign(condition=completed["condition"].astype(as_condition))
+    robot_trials = completed[completed["condition_kind"] == "robot"].assign(
+        condition=lambda t: t["condition"].cat.set_categories(robot_conditions)
+    )
+    metrics = list(METRICS)
+
+    def both(function: Callable[..., pd.DataFrame], **kwargs: Any) -> pd.DataFrame:
+        """``function`` on the factors (responses) and the metrics (robot trials)."""
+        return _stacked(function(scores, norm, **kwargs), function(robot_trials, metrics, **kwargs))
+
+    rm_anova = both(stats.rm_anova_table)
+    result: dict[str, Any] = {
+        "schema": STATISTICS_SCHEMA,
+        "synthetic": _is_synthetic(synthetic, answers, responses, trials, participants),
+        "conditions": order,
+        "robot_conditions": robot_conditions,
+        "human_conditions": human_conditions,
+        "factors": raw,
+        "metrics": metrics,
+        "instruments": {
+            instrument: {
+                "factors": list(dict.fromkeys(item_factors.values())),
+                "n_items": len(item_factors),
+            }
+            for instrument, item_factors in instrument_factors.items()
+        },
+        "n": _counts(answers, responses, trials, participants, completed, robot_trials),
+        "missing_data": list(MISSING_DATA_POLICY),
+        "sample": {
+            **stats.demographics(participants),
+            "status": participants["status"].astype(str).value_counts().to_dict(),
+        },
+        "reliability": _reliability(answers, instrument_factors, order),
+        "table_1": _records(
+            _stacked(
+                stats.anova_table(stats.aggregate_repeats(scores, raw), raw),
+                stats.anova_table(stats.aggregate_repeats(robot_trials, metrics), metrics),
+            )
+        ),
+        "rm_anova": _records(rm_anova),
+        "friedman": _records(both(stats.friedman_table)),
+        "posthoc": {
+            "paired_t": _records(both(stats.posthoc_table)),
+            "wilcoxon": _records(both(stats.posthoc_table, parametric=False)),
+        },
+        "table_2": _records(
+            _stacked(
+                stats.descriptives(scores, norm, subject="participant"),
+                stats.descriptives(completed, metrics, subject="participant"),
+            )
+        ),
+        "table_3": _records(stats.correlation_table(robot_trials, metrics, norm)),
+        "planning": _planning(rm_anova, factors, power, alpha, assumed_np2),
+        "quality": data_quality(answers, responses, trials, human_conditions, min_seconds_per_item),
+    }
+    return _json_safe(result)
+
+
+# --------------------------------------------------------------------------------------------
+# Parts of the statistics
+# --------------------------------------------------------------------------------------------
+
+
+def _condition_order(responses: pd.DataFrame, trials: pd.DataFrame) -> list[str]:
+    seen = pd.concat([responses["condition"], trials["condition"]], ignore_index=True)
+    return [str(c) for c in figures.condition_order(list(pd.unique(seen.dropna())))]
+
+
+def _is_synthetic(flag: bool | None, *frames: pd.DataFrame) -> bool:
+    if flag is not None:
+        return bool(flag)
+    return any(bool(frame.attrs.get("synthetic", False)) for frame in frames)
+
+
+def _stacked(factor_rows: pd.DataFrame, metric_rows: pd.DataFrame) -> pd.DataFrame:
+    """Factor rows then metric rows, with a ``group`` column saying which is which."""
+    parts = [
+        frame.assign(group=group)
+        for frame, group in ((factor_rows, "factor"), (metric_rows, "metric"))
+        if not frame.empty
+    ]
+    if not parts:
+        return factor_rows.assign(group=pd.Series(dtype=str))
+    out = pd.concat(parts, ignore_index=True)
+    return out[["group", *[c for c in out.columns if c != "group"]]]
+
+
+def _counts(
+    answers: pd.DataFrame,
+    responses: pd.DataFrame,
+    trials: pd.DataFrame,
+    participants: pd.DataFrame,
+    completed: pd.DataFrame,
+    robot_trials: pd.DataFrame,
+) -> dict[str, Any]:
+    excluded = trials.loc[trials["status"] != TRIAL_STATUS_COMPLETED, "status"]
+    return {
+        "participants": len(participants),
+        "answers": len(answers),
+        "responses": len(responses),
+        "trials": len(trials),
+        "trials_completed": len(completed),
+        "trials_robot_completed": len(robot_trials),
+        "trials_excluded": excluded.fillna("missing").astype(str).value_counts().to_dict(),
+    }
+
+
+def _reliability(
+    answers: pd.DataFrame, instrument_factors: Mapping[str, Mapping[str, str]], order: list[str]
+) -> dict[str, list[dict[str, Any]]]:
+    overall, by_condition, item_total = [], [], []
+    for instrument, item_factors in instrument_factors.items():
+        # Only the columns the functions read: they copy and check their input.
+        rows = answers.loc[
+            answers["instrument"] == instrument, ["response_id", "item", "value", "condition"]
+        ]
+        if rows.empty:
+            continue
+        overall.append(
+            reliability.cronbach_alpha_by_factor(rows, item_factors).assign(instrument=instrument)
+        )
+        per_condition = reliability.cronbach_alpha_by_factor(rows, item_factors, groups="condition")
+        rank = {c: i for i, c in enumerate(order)}
+        per_condition = per_condition.assign(
+            instrument=instrument,
+            _rank=per_condition["condition"].map(rank).fillna(len(rank)),
+            _factor=per_condition["factor"].map(
+                {f: i for i, f in enumerate(dict.fromkeys(item_factors.values()))}
+            ),
+        )
+        by_condition.append(
+            per_condition.sort_values(["_factor", "_rank"], kind="stable").drop(
+                columns=["_rank", "_factor"]
+            )
+        )
+        item_total.append(
+            reliability.item_total_correlations(rows, item_factors).assign(instrument=instrument)
+        )
+
+    def first_instrument(parts: list[pd.DataFrame]) -> list[dict[str, Any]]:
+        if not parts:
+            return []
+        frame = pd.concat(parts, ignore_index=True)
+        return _records(frame[["instrument", *[c for c in frame.columns if c != "instrument"]]])
+
+    return {
+        "alpha": first_instrument(overall),
+        "alpha_by_condition": first_instrument(by_condition),
+        "item_total": first_instrument(item_total),
+    }
+
+
+def _planning(
+    rm_anova: pd.DataFrame,
+    factors: Sequence[str],
+    power: float,
+    alpha: float,
+    assumed_np2: Mapping[str, float] | None,
+) -> dict[str, Any]:
+    table = rm_anova.copy()
+    table["key"] = (
+        table["metric"].str.removesuffix("_norm").where(table["group"] == "factor", table["metric"])
+    )
+    assumed = dict(assumed_np2 or {})
+    unknown = sorted(set(assumed) - set(table["key"]))
+    if unknown:
+        raise ValueError(f"assumed_np2 names unknown factors or metrics {unknown}")
+    is_assumed = table["key"].isin(list(assumed))
+    table["np2"] = table["key"].map(assumed).astype(float).where(is_assumed, table["np2"])
+    planned = power_table(table, power=power, alpha=alpha, epsilon="observed")
+    planned.insert(0, "group", table["group"].to_numpy())
+    planned["np2_source"] = np.where(is_assumed, "assumed", "observed")
+    factor_needs = planned.loc[
+        (planned["group"] == "factor") & planned["n_required"].notna(), "n_required"
+    ]
+    return {
+        "power": power,
+        "alpha": alpha,
+        "note": _PLANNING_NOTE,
+        "rows": _records(planned),
+        "n_required_max": int(factor_needs.max()) if len(factor_needs) else None,
+    }
+
+
+def data_quality(
+    answers: pd.DataFrame,
+    responses: pd.DataFrame,
+    trials: pd.DataFrame,
+    human_conditions: Sequence[str],
+    min_seconds_per_item: float = 1.0,
+) -> dict[str, Any]:
+    """The data-quality flags of a study, as in ``study_statistics(...)["quality"]``.
+
+    Trials still planned or running (:data:`PENDING_TRIAL_STATUSES`) are not checked: they
+    are neither aborted nor missing their metrics yet.
+
+    Parameters
+    ----------
+    answers, responses, trials : pandas.DataFrame
+        The frames of :mod:`analysis.frames`.
+    human_conditions : sequence of str
+        Conditions without a robot (their trials need no robot metrics).
+    min_seconds_per_item : float
+        A questionnaire faster than this per item is flagged.
+
+    Returns
+    -------
+    dict
+        ``counts``: kind -> number of flags, for ``straightlining``, ``fast_response``,
+        ``aborted_trial`` and ``missing_robot_metrics``; ``flags``: rows of ``kind, entity,
+        reason``.
+    """
+    # A trial still planned or running has not gone wrong: it has not happened yet. Flagging it
+    # would bury the real flags of a study in progress under its future trials.
+    done = trials[~trials["status"].astype(str).isin(PENDING_TRIAL_STATUSES)]
+    flags = quality.quality_flags(
+        answers=answers[["response_id", "value"]],
+        responses=responses[["response_id", "total_time_s", "n_items"]],
+        trials=done[["trial_id", "condition", "status", *METRICS]],
+        min_seconds_per_item=min_seconds_per_item,
+        no_robot_conditions=human_conditions,
+    )
+    kinds = ("straightlining", "fast_response", "aborted_trial", "missing_robot_metrics")
+    counts = flags["kind"].value_counts()
+    return {
+        "counts": {kind: int(counts.get(kind, 0)) for kind in kinds},
+        "flags": _records(flags),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# JSON safety
+# --------------------------------------------------------------------------------------------
+
+
+def _records(frame: pd.DataFrame) -> list[dict[str, Any]]:
+    return [
+        {str(key): _json_value(value) for key, value in row.items()}
+        for row in frame.to_dict("records")
+    ]
+
+
+def _json_value(value: Any) -> Any:
+    """A scalar as a JSON value: None for every kind of missing or non-finite number."""
+    if value is None or value is pd.NA or value is pd.NaT:
+        return None
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        number = float(value)
+        return number if math.isfinite(number) else None
+    if isinstance(value, pd.Timestamp | datetime | date):
+        return value.isoformat()
+    if isinstance(value, str):
+        return value
+    return _json_safe(value)
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple | np.ndarray):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, str | int | float | bool | np.generic) or value is None:
+        return _json_value(value)
+    if value is pd.NA or value is pd.NaT or isinstance(value, pd.Timestamp | datetime | date):
+        return _json_value(value)
+    return str(value)
