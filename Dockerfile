@@ -7,6 +7,8 @@ WORKDIR /srv/hcbench
 COPY pyproject.toml README.md alembic.ini ./
 COPY app ./app
 COPY analysis ./analysis
+COPY hcbench_wire ./hcbench_wire
+COPY hcbench_robot ./hcbench_robot
 COPY migrations ./migrations
 COPY templates ./templates
 COPY static ./static

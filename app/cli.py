@@ -12,10 +12,9 @@ from typing import TYPE_CHECKING
 
 from app import __version__
 from app.config import Settings, get_settings
-from app.robot_sim.kinematics import PROFILES
 
 if TYPE_CHECKING:
-    from app.bus.robot_client import RobotClient
+    from hcbench_robot.client import RobotClient
 
 
 def _engine(settings: Settings):  # type: ignore[no-untyped-def]
@@ -271,7 +270,7 @@ def cmd_restore(args: argparse.Namespace, settings: Settings) -> int:
 
 
 def _import_statistics() -> None:
-    import analysis.report  # noqa: F401
+    import analysis.html_report  # noqa: F401  (the statistics, plotly and pingouin with it)
 
 
 def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
@@ -301,32 +300,22 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
 
 def _robot_endpoints(args: argparse.Namespace, settings: Settings) -> list[str]:
     """Where a robot connects: --connect, else the server's connect or listen endpoints."""
+    from hcbench_robot.cli import split_endpoints
+
     if args.connect:
-        return [e.strip() for e in args.connect.split(",") if e.strip()]
+        return split_endpoints(args.connect)
     return list(settings.zenoh_connect or settings.zenoh_listen)
 
 
 def _robot_client(args: argparse.Namespace, settings: Settings) -> tuple[RobotClient, list[str]]:
     """A (not yet opened) RobotClient for --robot, and the endpoints it will connect to."""
-    from app.bus.robot_client import RobotClient
+    from hcbench_robot.cli import make_client
 
     endpoints = _robot_endpoints(args, settings)
-    try:
-        client = RobotClient(
-            args.robot, prefix=settings.zenoh_prefix, mode=args.mode, connect=endpoints
-        )
-    except ValueError as exc:  # a robot id that cannot be a key chunk
-        raise SystemExit(str(exc)) from None
+    client = make_client(
+        args.robot, prefix=settings.zenoh_prefix, mode=args.mode, endpoints=endpoints
+    )
     return client, endpoints
-
-
-def _stop_on_sigterm() -> None:
-    import signal
-
-    def interrupt(_signum: int, _frame: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, interrupt)
 
 
 def cmd_robot_publish(args: argparse.Namespace, settings: Settings) -> int:
@@ -368,29 +357,10 @@ def cmd_robot_publish(args: argparse.Namespace, settings: Settings) -> int:
 
 
 def cmd_robot_sim(args: argparse.Namespace, settings: Settings) -> int:
-    """Run the simulated robot until --runs summaries are acked (or forever)."""
-    from app.robot_sim.agent import SimulatedRobot
+    """`hcbench-robot sim`, connecting where the server's settings say the bus is."""
+    from hcbench_robot.cli import run_sim
 
-    def report(line: str) -> None:
-        print(f"[{args.robot}] {line}", flush=True)
-
-    _stop_on_sigterm()
-    client, endpoints = _robot_client(args, settings)
-    with client:
-        robot = SimulatedRobot(
-            client, speed=args.speed, profile=args.profile, seed=args.seed, report=report
-        )
-        report(f"listening on {client.keys.key(args.robot, 'control')} via {endpoints}")
-        robot.listen()
-        try:
-            done = 0
-            while args.runs is None or done < args.runs:
-                if robot.runs_reported.acquire(timeout=0.5):
-                    done += 1
-            robot.wait_idle(5)
-        except KeyboardInterrupt:
-            report("stopping")
-    return 0
+    return run_sim(args, prefix=settings.zenoh_prefix, endpoints=_robot_endpoints(args, settings))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -464,13 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bus_options(p)
 
     p = add("robot-sim", cmd_robot_sim, "run a simulated robot that obeys the console")
-    p.add_argument("--robot", default="robot-1", metavar="ID", help="robot id (default robot-1)")
-    p.add_argument(
-        "--speed", type=float, default=1.0, help="times faster than real time; 0: flat out"
-    )
-    p.add_argument("--profile", choices=PROFILES, help="one behaviour for every condition")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random behaviour (CADRL)")
-    p.add_argument("--runs", type=int, help="exit after this many acked summaries")
+    # Imported only now: the robot side's options live with it (hcbench_robot.cli is small;
+    # the client and the simulation load only when `robot-sim` runs).
+    from hcbench_robot.cli import add_sim_arguments
+
+    add_sim_arguments(p)
     _add_bus_options(p)
 
     add("demo", cmd_demo, "load the demo study with 20 synthetic participants")

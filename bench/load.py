@@ -27,9 +27,9 @@ from typing import Any
 import httpx
 import zenoh
 
-from app.bus.keys import RobotKeys
-from app.bus.session import open_session
 from app.db import upgrade_database
+from hcbench_wire.keys import RobotKeys
+from hcbench_wire.zenoh_config import open_session
 from tests.support.bus import loopback_endpoint
 from tests.support.load import SimulatedRobot, TabletJob, Tally, percentile, prepare_tablets
 from tests.support.server import LOOPBACK, free_port, running_server, server_env

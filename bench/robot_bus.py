@@ -72,7 +72,7 @@ def telemetry_bytes(robot: int, seq: int) -> bytes:
 def _robots(endpoint: str, job: dict[str, Any], ready: Any, go: Any, done: Any) -> None:
     import zenoh
 
-    from app.bus.session import close_quietly, open_session
+    from hcbench_wire.zenoh_config import close_quietly, open_session
 
     session = open_session(connect=[endpoint])
     try:
@@ -200,7 +200,7 @@ class RawSubscriber:
     """The baseline: a Zenoh subscriber whose callback does almost nothing."""
 
     def __init__(self, endpoint: str, channel: str, on_payload: Callable[[bytes], None]) -> None:
-        from app.bus.session import open_session
+        from hcbench_wire.zenoh_config import open_session
 
         self.session = open_session(listen=[endpoint])
         self.session.declare_subscriber(
@@ -208,7 +208,7 @@ class RawSubscriber:
         )
 
     def close(self) -> None:
-        from app.bus.session import close_quietly
+        from hcbench_wire.zenoh_config import close_quietly
 
         close_quietly(self.session)
 
@@ -372,7 +372,8 @@ def latency_dashboard(count: int, rate: float, directory: Path) -> dict[str, flo
 def run(quick: bool) -> dict[str, Any]:
     import logging
 
-    logging.getLogger("app.bus").setLevel(logging.ERROR)
+    for name in ("app.bus", "hcbench_wire"):
+        logging.getLogger(name).setLevel(logging.ERROR)
     summaries = 2_000 if quick else 20_000
     telemetry = 10_000 if quick else 100_000
     paced_s = 1 if quick else 5

@@ -1,5 +1,5 @@
-"""A robot's side of the wire contract, in Python: for `hcbench robot-sim`, `robot-publish`,
-the tests and the benchmark. A real robot speaks the same keys from its own stack.
+"""A robot's side of the wire contract, in Python: for `hcbench-robot sim`, `hcbench
+robot-publish`, the tests and the benchmark. A real robot speaks the same keys from its own stack.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
-from app.bus.keys import RobotKeys
-from app.bus.schemas import AckMessage, AssignmentMessage, ControlMessage, message_id_of
-from app.bus.session import Mode, close_quietly, open_session
+from hcbench_wire.keys import RobotKeys
+from hcbench_wire.schemas import AckMessage, AssignmentMessage, ControlMessage, message_id_of
+from hcbench_wire.zenoh_config import Mode, close_quietly, open_session
 
 logger = logging.getLogger(__name__)
 

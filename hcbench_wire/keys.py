@@ -10,7 +10,6 @@ ROBOT_ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 _ROBOT_ID = re.compile(ROBOT_ID_PATTERN)
 
 Channel = Literal["summary", "telemetry", "control", "assignment", "ack"]
-CHANNELS: tuple[Channel, ...] = ("summary", "telemetry", "control", "assignment", "ack")
 
 
 def is_robot_id(value: str) -> bool:

@@ -1,6 +1,6 @@
 """The payloads of the wire contract, as pydantic models: the one source of their JSON Schemas.
 
-Robot-side code imports this module too, so it depends on pydantic only.
+Robot-side code imports this module too, so it depends on pydantic only (never on ``app``).
 
 Messages the server receives (summary, telemetry) refuse unknown fields, so that a misspelt
 field is reported instead of silently ignored; a robot's own data goes under ``extra``.
@@ -25,7 +25,7 @@ from pydantic import (
     model_validator,
 )
 
-from app.bus.keys import ROBOT_ID_PATTERN
+from hcbench_wire.keys import ROBOT_ID_PATTERN
 
 SUMMARY_SCHEMA = "hcbench.robot-summary/1"
 TELEMETRY_SCHEMA = "hcbench.robot-telemetry/1"
@@ -438,13 +438,14 @@ def decode_telemetry(text: str, robot_id: str) -> TelemetryMessage:
     return _decode(TelemetryMessage, text, robot_id)
 
 
-def wire_schema(name: str) -> dict[str, Any]:
-    """The JSON Schema of one payload, or NotFound naming the ones there are."""
-    # Imported here: robots use this module, and it should not pull in the web stack.
-    from app.errors import NotFound
+class UnknownSchema(LookupError):
+    """No payload of that name; the message names the ones there are."""
 
+
+def wire_schema(name: str) -> dict[str, Any]:
+    """The JSON Schema of one payload, or UnknownSchema naming the ones there are."""
     if name not in WIRE_SCHEMAS:
-        raise NotFound(f"No wire schema {name!r}; available: {sorted(WIRE_SCHEMAS)}.")
+        raise UnknownSchema(f"No wire schema {name!r}; available: {sorted(WIRE_SCHEMAS)}.")
     return json_schema(name)
 
 

@@ -1,5 +1,6 @@
-"""The robot bridge over Zenoh: wire schemas, key expressions, the session, subscriber, publisher.
+"""The server's side of the robot bridge over Zenoh: session (opening, retrying), subscriber,
+publisher, event_relay (live events shared by instances) and bridge (the lifespan's wiring).
 
-`app/bus/bridge.py` puts the pieces together for the app's lifespan; the wire contract is
-documented in `docs/robot-integration.md`.
+The wire contract itself (keys, payload schemas, session configuration) is the
+:mod:`hcbench_wire` package, shared with robots and documented in `docs/robot-integration.md`.
 """

@@ -15,8 +15,7 @@ from typing import Any
 import sqlalchemy as sa
 import zenoh
 
-from app.bus.events import ZenohEventRelay
-from app.bus.keys import RobotKeys
+from app.bus.event_relay import ZenohEventRelay
 from app.bus.publisher import ZenohRobotCommands, publish_acks
 from app.bus.session import BusConnection
 from app.bus.subscriber import (
@@ -35,6 +34,7 @@ from app.config import Settings
 from app.db import session_scope
 from app.events import Event, EventPublisher, LocalEventHub
 from app.services.robot_summaries import SummaryOutcome, count_dead_letters
+from hcbench_wire.keys import RobotKeys
 
 logger = logging.getLogger(__name__)
 

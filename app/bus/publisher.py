@@ -9,13 +9,13 @@ from typing import Any
 
 import zenoh
 
-from app.bus.keys import RobotKeys
-from app.bus.schemas import AckMessage, ControlMessage
 from app.bus.session import BusConnection
 from app.bus.subscriber import BusCounters
 from app.events import RecordedCommand, RobotCommand
-from app.models.base import utcnow
 from app.services.robot_summaries import SummaryOutcome
+from hcbench_wire.clock import utcnow
+from hcbench_wire.keys import RobotKeys
+from hcbench_wire.schemas import AckMessage, ControlMessage
 
 logger = logging.getLogger(__name__)
 

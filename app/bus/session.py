@@ -1,53 +1,22 @@
-"""Opening and closing the Zenoh session: the configuration, and retrying until it opens.
+"""The server's Zenoh session: retrying until it opens, and what /healthz says about it.
 
-Every configuration made here has multicast scouting and gossip off: the session talks to the
-endpoints it is given and to nobody else.
+The configuration itself (discovery off, only the given endpoints) is the wire package's
+:mod:`hcbench_wire.zenoh_config`, shared with robots.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 from collections.abc import Callable, Sequence
-from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import Any
 
 import zenoh
 
+from hcbench_wire.clock import utcnow
+from hcbench_wire.zenoh_config import Mode, close_quietly, open_session
+
 logger = logging.getLogger(__name__)
-
-Mode = Literal["peer", "client", "router"]
-
-
-def zenoh_config(
-    *, mode: Mode = "peer", listen: Sequence[str] = (), connect: Sequence[str] = ()
-) -> zenoh.Config:
-    """A Zenoh configuration with exactly these endpoints and no discovery."""
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    return config
-
-
-def open_session(
-    *, mode: Mode = "peer", listen: Sequence[str] = (), connect: Sequence[str] = ()
-) -> zenoh.Session:
-    """Open a session (raises zenoh.ZError, e.g. when a listen port is taken)."""
-    return zenoh.open(zenoh_config(mode=mode, listen=listen, connect=connect))
-
-
-def close_quietly(session: zenoh.Session | None) -> None:
-    """Close a session; Zenoh sessions left open can hang the interpreter at exit."""
-    if session is None:
-        return
-    try:
-        session.close()
-    except Exception:  # closing twice or after a failure must not mask the real error
-        logger.debug("closing the Zenoh session failed", exc_info=True)
 
 
 class BusConnection:
@@ -114,7 +83,7 @@ class BusConnection:
                 delay = min(delay * 2, self._retry_max_s)
                 continue
             self._session = session
-            self.state, self.error, self.opened_at = "open", None, datetime.now(UTC).isoformat()
+            self.state, self.error, self.opened_at = "open", None, utcnow().isoformat()
             logger.info("Zenoh session open (%s, listen %s, connect %s)", *self._endpoints())
             self._first_attempt.set()
             return

@@ -30,19 +30,8 @@ import sqlalchemy as sa
 import zenoh
 from sqlmodel import Session
 
-from app.bus.keys import RobotKeys, is_robot_id
-from app.bus.schemas import (
-    AssignmentMessage,
-    MessageRejected,
-    check_size,
-    decode_summary,
-    decode_telemetry,
-    decode_text,
-    message_id_of,
-)
 from app.db import session_scope
 from app.events import Event
-from app.models.base import utcnow
 from app.services.robot_summaries import (
     DEAD_LETTER_RAW_BYTES,
     IncomingSummary,
@@ -51,6 +40,17 @@ from app.services.robot_summaries import (
     store_incoming,
 )
 from app.services.robots import RunningTrial, assignment_for, record_presence, running_trials
+from hcbench_wire.clock import utcnow
+from hcbench_wire.keys import RobotKeys, is_robot_id
+from hcbench_wire.schemas import (
+    AssignmentMessage,
+    MessageRejected,
+    check_size,
+    decode_summary,
+    decode_telemetry,
+    decode_text,
+    message_id_of,
+)
 
 logger = logging.getLogger(__name__)
 

@@ -1,7 +1,6 @@
 """Database tables (SQLModel), one module per aggregate; importing this registers them all."""
 
 from app.models.audit import AuditEvent
-from app.models.base import utcnow
 from app.models.participant import Gender, Participant, ParticipantStatus
 from app.models.questionnaire import (
     Answer,
@@ -54,5 +53,4 @@ __all__ = [
     "TrialKind",
     "TrialStatus",
     "User",
-    "utcnow",
 ]

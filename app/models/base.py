@@ -1,4 +1,7 @@
-"""Shared column types and the metadata naming convention."""
+"""Shared column types and the metadata naming convention.
+
+The tables' timestamp columns default to :func:`hcbench_wire.clock.utcnow`, the one clock.
+"""
 
 from __future__ import annotations
 
@@ -16,10 +19,6 @@ SQLModel.metadata.naming_convention = {
     "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
     "pk": "pk_%(table_name)s",
 }
-
-
-def utcnow() -> datetime:
-    return datetime.now(UTC)
 
 
 class UTCDateTime(sa.TypeDecorator[datetime]):

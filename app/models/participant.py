@@ -9,7 +9,8 @@ import sqlalchemy as sa
 from pydantic import BaseModel, ConfigDict, Field as PydanticField, model_validator
 from sqlmodel import Field, SQLModel
 
-from app.models.base import UTCDateTime, utcnow
+from app.models.base import UTCDateTime
+from hcbench_wire.clock import utcnow
 
 
 class ParticipantStatus(StrEnum):

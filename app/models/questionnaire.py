@@ -10,8 +10,9 @@ import sqlalchemy as sa
 from pydantic import BaseModel, ConfigDict, Field as PydanticField
 from sqlmodel import Field, SQLModel
 
-from app.models.base import UTCDateTime, utcnow
+from app.models.base import UTCDateTime
 from app.models.types import MAX_ROW_ID
+from hcbench_wire.clock import utcnow
 
 
 class TabletDevice(SQLModel, table=True):

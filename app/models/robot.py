@@ -10,8 +10,9 @@ import sqlalchemy as sa
 from pydantic import BaseModel, ConfigDict, Field as PydanticField
 from sqlmodel import Field, SQLModel
 
-from app.models.base import UTCDateTime, utcnow
+from app.models.base import UTCDateTime
 from app.models.types import MAX_ROW_ID
+from hcbench_wire.clock import utcnow
 
 
 class SummaryStatus(StrEnum):
@@ -167,7 +168,14 @@ class MetricPublic(BaseModel):
 
 
 class MetricSummaryPublic(MetricPublic):
-    n: int = PydanticField(description="trials that contributed a value")
+    """One metric of one condition as Table II gives it (trials first averaged per participant)."""
+
+    sd: float | None = PydanticField(
+        default=None, description="standard deviation between participants (n - 1)"
+    )
+    se: float | None = PydanticField(default=None, description="standard error, sd / sqrt(n)")
+    n: int = PydanticField(description="participants with a value (Table II's n)")
+    n_trials: int = PydanticField(default=0, description="trials that contributed a value")
 
 
 class TrialMetricsPublic(BaseModel):
@@ -193,5 +201,5 @@ class ConditionMetricsPublic(BaseModel):
     condition: str
     condition_kind: str
     scenario: str | None = PydanticField(description="set when grouped by scenario too")
-    n: int = PydanticField(description="completed, valid trials in the group")
+    n: int = PydanticField(description="completed condition trials in the group, after the filters")
     metrics: dict[str, MetricSummaryPublic]

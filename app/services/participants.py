@@ -12,19 +12,12 @@ from sqlmodel import Session, col, select
 
 from analysis import design
 from app.errors import Conflict, InvalidInput, NotFound
-from app.models import (
-    Participant,
-    ParticipantStatus,
-    SessionStatus,
-    Study,
-    StudySession,
-    User,
-    utcnow,
-)
+from app.models import Participant, ParticipantStatus, SessionStatus, Study, StudySession, User
 from app.models.participant import Demographics, ParticipantCreate, ParticipantUpdate
 from app.models.protocol import Protocol
 from app.services.audit import record_event, snapshot
 from app.services.protocols import study_protocol
+from hcbench_wire.clock import utcnow
 
 CODE_PATTERN = re.compile(r"^P(\d+)$")
 ENROL_ATTEMPTS = 5

@@ -32,7 +32,6 @@ from app.models import (
     Study,
     StudySession,
     User,
-    utcnow,
 )
 from app.models.protocol import InstrumentUse
 from app.models.questionnaire import (
@@ -47,6 +46,7 @@ from app.services.audit import record_event
 from app.services.protocols import study_protocol
 from app.services.sessions import record_questionnaire_submitted, session_blocks
 from app.services.studies import conditions_by_id
+from hcbench_wire.clock import utcnow
 
 
 @dataclass(frozen=True)

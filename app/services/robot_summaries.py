@@ -20,7 +20,6 @@ from sqlalchemy.orm import defer
 from sqlmodel import Session, col, func, select
 
 from analysis.rcm import TrajectorySummary, summarize_trajectory
-from app.bus.schemas import RobotSummaryMessage
 from app.errors import Conflict, NotFound
 from app.models import (
     RobotDeadLetter,
@@ -41,6 +40,7 @@ from app.models.robot import (
 from app.services.audit import record_event
 from app.services.robot_context import study_parameters
 from app.services.studies import get_study
+from hcbench_wire.schemas import RobotSummaryMessage
 
 DEAD_LETTER_RAW_BYTES = 64 * 1024
 """How much of a rejected payload is kept."""

@@ -29,7 +29,6 @@ from app.models import (
     TrialMarker,
     TrialStatus,
     User,
-    utcnow,
 )
 from app.models.session import (
     BlockPublic,
@@ -45,6 +44,7 @@ from app.services.audit import record_event
 from app.services.protocols import study_protocol
 from app.services.studies import conditions_by_id, freeze_protocol
 from app.services.tablets import tablet_status
+from hcbench_wire.clock import utcnow
 
 OPEN_SESSION_STATES = (SessionStatus.planned, SessionStatus.in_progress, SessionStatus.completed)
 

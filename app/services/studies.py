@@ -13,12 +13,12 @@ from app.models import (
     Study,
     StudySession,
     User,
-    utcnow,
 )
 from app.models.protocol import Protocol
 from app.models.study import ConditionPublic, StudyCreate, StudyPublic, StudyVersionCreate
 from app.services.audit import record_event
 from app.services.protocols import load_template, study_protocol, validate_protocol
+from hcbench_wire.clock import utcnow
 
 DEFAULT_TEMPLATE = "carton-task"
 

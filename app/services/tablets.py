@@ -10,10 +10,11 @@ import segno
 from sqlmodel import Session, col, select
 
 from app.errors import Conflict, NotAuthenticated
-from app.models import QuestionnaireDraft, SessionBlock, SessionStatus, StudySession, User, utcnow
+from app.models import QuestionnaireDraft, SessionBlock, SessionStatus, StudySession, User
 from app.models.questionnaire import PairingPublic, TabletDevice, TabletStatus
 from app.security import hash_api_token
 from app.services.audit import record_event
+from hcbench_wire.clock import utcnow
 
 # No 0/O, 1/I/L: a code is read off a laptop screen and typed on a tablet.
 CODE_ALPHABET = "ABCDEFGHJKMNPQRSTUVWXYZ23456789"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from sqlmodel import Session, col, select
 
 from app.errors import Conflict, InvalidInput, NotAuthenticated, NotFound, PermissionDenied
-from app.models import ApiToken, Role, User, utcnow
+from app.models import ApiToken, Role, User
 from app.models.user import UserCreate
 from app.security import (
     dummy_password_hash,
@@ -16,6 +16,7 @@ from app.security import (
     verify_password,
 )
 from app.services.audit import record_event, snapshot
+from hcbench_wire.clock import utcnow
 
 BAD_LOGIN = "Wrong username or password."
 

@@ -1,1 +1,1 @@
-"""`hcbench robot-sim`: a reference robot agent driving a kinematic carton-task simulation."""
+"""A reference robot agent driving a kinematic carton-task simulation (`hcbench-robot sim`)."""

@@ -18,22 +18,22 @@ from datetime import timedelta
 from typing import Any
 
 from analysis.rcm import summarize_trajectory
-from app.bus.robot_client import RobotClient
-from app.bus.schemas import (
-    SUMMARY_SCHEMA,
-    TELEMETRY_SCHEMA,
-    AckMessage,
-    ControlMessage,
-    TrialOrder,
-)
-from app.models.base import utcnow
-from app.robot_sim.kinematics import (
+from hcbench_robot.client import RobotClient
+from hcbench_robot.sim.kinematics import (
     DT_S,
     RECORD_EVERY,
     CartonTaskSim,
     SimResult,
     SimTask,
     profile_for,
+)
+from hcbench_wire.clock import utcnow
+from hcbench_wire.schemas import (
+    SUMMARY_SCHEMA,
+    TELEMETRY_SCHEMA,
+    AckMessage,
+    ControlMessage,
+    TrialOrder,
 )
 
 logger = logging.getLogger(__name__)

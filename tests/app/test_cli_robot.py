@@ -123,3 +123,13 @@ def test_robot_sim_runs_the_trial_it_is_told_to_and_exits_after_runs(
     assert process.returncode == 0, output
     assert f"trial {trial.id}: condition TDP perpendicular (TDP profile)" in output
     assert f"summary #1 stored, trial {trial.id}" in output
+
+
+def test_the_server_cli_loads_no_robot_code_until_a_robot_command_runs() -> None:
+    probe = "import json, sys, app.cli; print(json.dumps(sorted(sys.modules)))"
+    result = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
+    )
+    loaded = json.loads(result.stdout)
+    assert "app.cli" in loaded
+    assert [name for name in loaded if name.startswith("hcbench_robot")] == []

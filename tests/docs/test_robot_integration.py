@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import importlib
 import re
 
 import pytest
 
 from analysis.rcm import summarize_trajectory
-from app.bus.schemas import WIRE_SCHEMAS, decode_summary
 from app.config import PROJECT_ROOT
 from app.services.robot_summaries import compare_figures
+from hcbench_wire.schemas import WIRE_SCHEMAS, decode_summary
 
 DOC = (PROJECT_ROOT / "docs" / "robot-integration.md").read_text()
 EXAMPLES = re.findall(r"<!-- example: ([\w-]+) -->\n```json\n(.*?)\n```", DOC, re.DOTALL)
@@ -42,3 +43,18 @@ def test_every_key_and_setting_named_exists() -> None:
 
     for setting in set(re.findall(r"HCBENCH_([A-Z_]+)", DOC)):
         assert setting.lower() in Settings.model_fields, setting
+
+
+def test_every_file_and_python_name_named_exists() -> None:
+    paths = set(re.findall(r"`((?:app|analysis|hcbench_wire|hcbench_robot|tests)/[\w/.]*)`", DOC))
+    assert "hcbench_wire/schemas.py" in paths
+    for path in paths:
+        assert (PROJECT_ROOT / path).exists(), path
+    names = set(re.findall(r"`(hcbench_(?:wire|robot)(?:\.\w+)*)`", DOC))
+    assert "hcbench_robot.client.RobotClient" in names
+    for name in names:
+        module, _, attribute = name.rpartition(".")
+        try:
+            importlib.import_module(name)
+        except ModuleNotFoundError:
+            assert hasattr(importlib.import_module(module), attribute), name

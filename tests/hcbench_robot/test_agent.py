@@ -8,12 +8,13 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlmodel import Session, select
 
-from app.bus.robot_client import RobotClient
 from app.models import RobotSummary, Study, Trial, TrialStatus
-from app.robot_sim.agent import SimulatedRobot
 from app.services.robot_context import trial_command_context
+from hcbench_robot.client import RobotClient
+from hcbench_robot.sim.agent import SimulatedRobot
 from tests import factories
-from tests.support.bus import EventLog, wait_until
+from tests.support.bus import EventLog
+from tests.support.waiting import wait_until
 
 
 @pytest.fixture

@@ -9,8 +9,8 @@ import pytest
 
 from analysis.rcm import summarize_trajectory
 from app.models.protocol import Protocol
-from app.robot_sim.kinematics import DT_S, PROFILES, CartonTaskSim, SimTask, profile_for
 from app.services.protocols import load_template
+from hcbench_robot.sim.kinematics import DT_S, PROFILES, CartonTaskSim, SimTask, profile_for
 
 PROTOCOL: Protocol = load_template("carton-task")
 SCENARIOS = {s.code: dict(s.waypoints) for s in PROTOCOL.scenarios}

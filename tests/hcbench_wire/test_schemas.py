@@ -6,15 +6,17 @@ import json
 
 import pytest
 
-from app.bus.schemas import (
+from hcbench_wire.schemas import (
     SUMMARY_SCHEMA,
     WIRE_SCHEMAS,
     ControlMessage,
     MessageRejected,
+    UnknownSchema,
     decode_summary,
     decode_telemetry,
     decode_text,
     json_schema,
+    wire_schema,
 )
 from tests.factories import summary_document
 from tests.support.bus import ros2_string
@@ -138,6 +140,17 @@ def test_every_payload_has_a_json_schema_naming_its_schema_version() -> None:
     assert summary["title"] == SUMMARY_SCHEMA
     assert {"message_id", "robot_id", "trial_id", "duration_s"} <= set(summary["required"])
     assert summary["additionalProperties"] is False
+
+
+def test_an_unknown_schema_name_lists_the_ones_there_are() -> None:
+    assert wire_schema("ack") == json_schema("ack")
+    with pytest.raises(UnknownSchema) as caught:
+        wire_schema("robot-diary")
+    # The server's 404 repeats this message word for word.
+    assert str(caught.value) == (
+        "No wire schema 'robot-diary'; available: "
+        "['ack', 'assignment', 'control', 'robot-summary', 'robot-telemetry']."
+    )
 
 
 def test_robots_ignore_unknown_fields_in_what_the_server_sends() -> None:

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import time
-
 from fastapi.testclient import TestClient
 
-from app.bus.events import decode_event, encode_event, event_key
+from app.bus.event_relay import decode_event, encode_event, event_key
 from app.config import Settings
 from app.events import Event
 from app.main import create_app
-from tests.support.bus import EventLog, loopback_endpoint, wait_until
+from tests.support.bus import EventLog, loopback_endpoint
+from tests.support.waiting import wait_until
 
 
 def test_events_round_trip_and_junk_is_ignored() -> None:
@@ -42,17 +41,22 @@ def test_an_event_made_on_one_instance_reaches_the_other(
         wait_until(
             lambda: second_app.state.robot_bridge.connection.session is not None, timeout_s=10
         )
-        # The subscription needs a moment to propagate between the two peers.
+        # The subscription needs a moment to propagate between the two peers: probe until one
+        # arrives (a probe sent before the subscription matched is simply lost).
         probe = 0
 
         def arrived() -> bool:
             nonlocal probe
             probe += 1
             first_app.state.events.publish(Event(type="probe", study="demo", data={"n": probe}))
-            time.sleep(0.1)
             return bool(on_second.of_type("probe"))
 
-        wait_until(arrived, timeout_s=15, what="the first probe event on the second instance")
+        wait_until(
+            arrived,
+            timeout_s=15,
+            what="the first probe event on the second instance",
+            interval_s=0.1,
+        )
         made = Event(type="trial.running", study="demo", session_id=1, data={"trial_id": 42})
         first_app.state.events.publish(made)
         received = wait_until(lambda: on_second.of_type("trial.running"), timeout_s=5)
@@ -62,7 +66,10 @@ def test_an_event_made_on_one_instance_reaches_the_other(
         first_app.state.events.publish(
             Event(type="robot.telemetry", study="demo", data={"robot_id": "r"})
         )
-        time.sleep(0.5)
+        # Events from one instance arrive in order: once a later marker is there, relayed
+        # telemetry would have arrived before it.
+        first_app.state.events.publish(Event(type="marker", study="demo"))
+        wait_until(lambda: on_second.of_type("marker"), timeout_s=5, what="the marker event")
         assert on_second.of_type("robot.telemetry") == []
         # Nobody gets an event twice (no echo back to the first instance).
         assert len(on_first.of_type("trial.running")) == 1

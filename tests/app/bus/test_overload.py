@@ -14,15 +14,15 @@ from fastapi.testclient import TestClient
 from sqlmodel import Session, func, select
 
 from app.bus import subscriber
-from app.bus.robot_client import RobotClient
 from app.config import Settings
 from app.main import create_app
 from app.models import RobotSummary, Role
 from app.models.questionnaire import Response as QuestionnaireResponse
 from app.security import CSRF_COOKIE, CSRF_HEADER, new_csrf_cookie
 from app.services import questionnaires, tablets
+from hcbench_robot.client import RobotClient
 from tests import factories
-from tests.support.bus import wait_until
+from tests.support.waiting import wait_until
 
 SHED_ABOVE = 20
 SUMMARIES = 60

@@ -11,7 +11,6 @@ import zenoh
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 from sqlmodel import Session, func, select
 
-from app.bus.keys import RobotKeys
 from app.bus.subscriber import (
     BusCounters,
     LoopHandoff,
@@ -20,8 +19,10 @@ from app.bus.subscriber import (
     TelemetryRelay,
     decode_summary_message,
 )
-from app.models import RobotDeadLetter, RobotSummary, utcnow
+from app.models import RobotDeadLetter, RobotSummary
 from app.services.robot_summaries import IncomingSummary, RejectedMessage, store_incoming
+from hcbench_wire.clock import utcnow
+from hcbench_wire.keys import RobotKeys
 from tests import factories
 from tests.support.bus import ros2_string
 

@@ -7,15 +7,15 @@ import threading
 from fastapi.testclient import TestClient
 from sqlmodel import Session
 
-from app.bus.robot_client import RobotClient
-from app.bus.schemas import ControlMessage
 from app.config import Settings
 from app.events import RecordingRobotCommands
 from app.main import create_app
 from app.models import TrialStatus
 from app.services.robot_context import trial_command_context
+from hcbench_robot.client import RobotClient
+from hcbench_wire.schemas import ControlMessage
 from tests import factories
-from tests.support.bus import wait_until
+from tests.support.waiting import wait_until
 
 
 def test_start_stop_and_abort_are_published_on_the_robot_control_key(
@@ -68,7 +68,7 @@ def test_the_lifespan_puts_back_the_recording_sink_when_the_bus_stops(
 def test_a_command_while_the_bus_is_down_is_counted_not_raised(
     bus_settings: Settings, bus_endpoint: str, db: Session
 ) -> None:
-    from app.bus.session import close_quietly, open_session
+    from hcbench_wire.zenoh_config import close_quietly, open_session
 
     squatter = open_session(listen=[bus_endpoint])
     try:

@@ -1,24 +1,14 @@
-"""Opening the bus: loopback endpoints only, no scouting, and a server that serves without it."""
+"""The server's bus connection: loopback by default, and a server that serves without it."""
 
 from __future__ import annotations
 
-import json
-
 from fastapi.testclient import TestClient
 
-from app.bus.session import close_quietly, open_session, zenoh_config
 from app.config import Settings
 from app.main import create_app
-from tests.support.bus import loopback_endpoint, wait_until
-
-
-def test_every_config_has_scouting_off_and_only_the_given_endpoints() -> None:
-    config = zenoh_config(mode="client", listen=[], connect=["tcp/127.0.0.1:7447"])
-    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
-    assert json.loads(config.get_json("scouting/gossip/enabled")) is False
-    assert json.loads(config.get_json("mode")) == "client"
-    assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
-    assert json.loads(config.get_json("listen/endpoints")) == []
+from hcbench_wire.zenoh_config import close_quietly, open_session
+from tests.support.bus import loopback_endpoint
+from tests.support.waiting import wait_until
 
 
 def test_the_default_settings_are_a_loopback_peer_on_7447() -> None:

@@ -12,12 +12,14 @@ import zenoh
 from fastapi.testclient import TestClient
 from sqlmodel import Session, select
 
-from app.bus.robot_client import RobotClient
-from app.bus.schemas import TELEMETRY_SCHEMA
-from app.models import RobotDeadLetter, RobotSummary, Study, TrialStatus, utcnow
+from app.models import RobotDeadLetter, RobotSummary, Study, TrialStatus
 from app.services.robot_summaries import DEAD_LETTER_RAW_BYTES
+from hcbench_robot.client import RobotClient
+from hcbench_wire.clock import utcnow
+from hcbench_wire.schemas import TELEMETRY_SCHEMA
 from tests import factories
-from tests.support.bus import EventLog, ros2_string, wait_until
+from tests.support.bus import EventLog, ros2_string
+from tests.support.waiting import wait_until
 
 BLOCK = zenoh.CongestionControl.BLOCK
 
@@ -312,7 +314,7 @@ def test_a_robot_id_outside_the_rules_is_dead_lettered(
 
 def test_a_message_id_is_kept_as_the_robot_wrote_it_in_acks() -> None:
     # The ack of a refused message carries the id as written, so the robot can match it.
-    from app.bus.robot_client import _message_ids_of
+    from hcbench_robot.client import _message_ids_of
 
     upper = str(uuid.uuid4()).upper()
     assert _message_ids_of(json.dumps({"message_id": upper}).encode()) == {upper, upper.lower()}

@@ -8,9 +8,8 @@ import uuid
 import pytest
 from sqlmodel import Session, select
 
-from app.bus.schemas import RobotSummaryMessage
 from app.errors import Conflict, NotFound
-from app.models import AuditEvent, RobotDeadLetter, RobotSummary, SummaryStatus, TrialStatus, utcnow
+from app.models import AuditEvent, RobotDeadLetter, RobotSummary, SummaryStatus, TrialStatus
 from app.models.robot import SummaryAttach
 from app.services.robot_summaries import (
     IncomingSummary,
@@ -22,6 +21,8 @@ from app.services.robot_summaries import (
     list_summaries,
     store_incoming,
 )
+from hcbench_wire.clock import utcnow
+from hcbench_wire.schemas import RobotSummaryMessage
 from tests import factories
 
 

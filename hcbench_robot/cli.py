@@ -1,0 +1,120 @@
+"""The `hcbench-robot` command: the robot side, runnable without the server.
+
+``hcbench-robot sim`` runs the simulated robot; ``hcbench robot-sim`` (the server's command line)
+runs the same code, taking the bus endpoints and key prefix from the server's settings instead
+of ``--connect`` and ``--prefix`` defaults. Nothing here reads the environment or imports
+``app``; the client and the simulation are imported only when a robot is about to run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+from hcbench_robot.sim.kinematics import PROFILES
+
+if TYPE_CHECKING:
+    from hcbench_robot.client import RobotClient
+    from hcbench_wire.zenoh_config import Mode
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_PREFIX = "hcbench"
+
+
+def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of the simulated robot itself (where it connects is added by the caller)."""
+    parser.add_argument(
+        "--robot", default="robot-1", metavar="ID", help="robot id (default robot-1)"
+    )
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="times faster than real time; 0: flat out"
+    )
+    parser.add_argument("--profile", choices=PROFILES, help="one behaviour for every condition")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random behaviour (CADRL)")
+    parser.add_argument("--runs", type=int, help="exit after this many acked summaries")
+
+
+def split_endpoints(text: str) -> list[str]:
+    """Comma-separated Zenoh endpoints as a list (blanks dropped)."""
+    return [endpoint.strip() for endpoint in text.split(",") if endpoint.strip()]
+
+
+def make_client(robot_id: str, *, prefix: str, mode: Mode, endpoints: Sequence[str]) -> RobotClient:
+    """A (not yet opened) RobotClient, or SystemExit saying why the robot id cannot be used."""
+    from hcbench_robot.client import RobotClient
+
+    try:
+        return RobotClient(robot_id, prefix=prefix, mode=mode, connect=endpoints)
+    except ValueError as exc:  # a robot id that cannot be a key chunk
+        raise SystemExit(str(exc)) from None
+
+
+def _stop_on_sigterm() -> None:
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
+def run_sim(args: argparse.Namespace, *, prefix: str, endpoints: Sequence[str]) -> int:
+    """Run the simulated robot until ``args.runs`` summaries are acked (or until interrupted)."""
+    from hcbench_robot.sim.agent import SimulatedRobot
+
+    def report(line: str) -> None:
+        print(f"[{args.robot}] {line}", flush=True)
+
+    _stop_on_sigterm()
+    client = make_client(args.robot, prefix=prefix, mode=args.mode, endpoints=endpoints)
+    with client:
+        robot = SimulatedRobot(
+            client, speed=args.speed, profile=args.profile, seed=args.seed, report=report
+        )
+        report(f"listening on {client.keys.key(args.robot, 'control')} via {list(endpoints)}")
+        robot.listen()
+        try:
+            done = 0
+            while args.runs is None or done < args.runs:
+                if robot.runs_reported.acquire(timeout=0.5):
+                    done += 1
+            robot.wait_idle(5)
+        except KeyboardInterrupt:
+            report("stopping")
+    return 0
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    return run_sim(args, prefix=args.prefix, endpoints=split_endpoints(args.connect))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hcbench-robot", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    summary = "run a simulated robot that obeys the hcbench console"
+    p = sub.add_parser("sim", help=summary, description=summary)
+    p.set_defaults(func=_cmd_sim)
+    add_sim_arguments(p)
+    p.add_argument(
+        "--connect",
+        default=DEFAULT_ENDPOINT,
+        metavar="ENDPOINTS",
+        help=f"comma-separated Zenoh endpoints (default {DEFAULT_ENDPOINT})",
+    )
+    p.add_argument("--mode", choices=["peer", "client"], default="peer")
+    p.add_argument(
+        "--prefix",
+        default=DEFAULT_PREFIX,
+        help=f"key prefix, the server's HCBENCH_ZENOH_PREFIX (default {DEFAULT_PREFIX})",
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
