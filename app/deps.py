@@ -1,20 +1,44 @@
-"""FastAPI dependencies: the database session, the settings and who is asking."""
+"""FastAPI dependencies: what the app holds, who is asking, and the rows a path names.
+
+Route handlers never read ``request.app.state``: the functions here do, and handlers declare
+what they need (``EventsDep``, ``RobotCommandsDep``, ``EngineDep``, ...). A path's study,
+visit, trial or participant is loaded here too, once ("load or 404"): the services raise
+:class:`~app.errors.NotFound` and the one exception handler answers 404.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 from typing import Annotated
 
+import sqlalchemy as sa
 from fastapi import Depends, Path, Query, Request
 from sqlmodel import Session
 
 from app.config import Settings
 from app.errors import LoginRequired, NotAuthenticated, PermissionDenied
-from app.models import Role, Study, TabletDevice, User
+from app.events import EventLog, EventPublisher, LocalEventHub, RobotCommandSink
+from app.models import (
+    Participant,
+    Response,
+    Role,
+    SessionBlock,
+    Study,
+    StudySession,
+    TabletDevice,
+    Trial,
+    User,
+)
 from app.models.types import MAX_ROW_ID
 from app.security import CSRF_COOKIE, CSRF_FORM_FIELD, CSRF_HEADER, SESSION_COOKIE, CookieSigner
+from app.services.health import HealthProbe
+from app.services.participants import get_participant
+from app.services.questionnaires import get_response
+from app.services.sessions import get_block, get_session, get_trial
 from app.services.studies import get_study
 from app.services.tablets import device_for_token
+from app.services.throttle import LoginThrottle
 from app.services.users import user_for_api_token
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
@@ -34,12 +58,50 @@ def get_signer(request: Request) -> CookieSigner:
     return request.app.state.signer
 
 
+def get_engine(request: Request) -> sa.Engine:
+    return request.app.state.engine
+
+
+def get_event_hub(request: Request) -> LocalEventHub:
+    return request.app.state.events
+
+
+def get_event_log(request: Request) -> EventLog:
+    return request.app.state.event_log
+
+
+def get_robot_commands(request: Request) -> RobotCommandSink:
+    # Read per request: the lifespan swaps in the bus's sink once Zenoh is open.
+    return request.app.state.robot_commands
+
+
+def get_login_throttle(request: Request) -> LoginThrottle:
+    return request.app.state.login_throttle
+
+
+def get_migration_head(request: Request) -> str | None:
+    return request.app.state.migration_head
+
+
+def get_health_probes(request: Request) -> Mapping[str, HealthProbe]:
+    return request.app.state.health_probes
+
+
 SessionDep = Annotated[Session, Depends(get_db)]
 
 RowId = Annotated[int, Path(ge=1, le=MAX_ROW_ID, description="a row id")]
 RowOffset = Annotated[int, Query(ge=0, le=MAX_ROW_ID)]
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 SignerDep = Annotated[CookieSigner, Depends(get_signer)]
+EngineDep = Annotated[sa.Engine, Depends(get_engine)]
+# Publishing is all most handlers do; live streams also subscribe, so they get the hub itself.
+EventsDep = Annotated[EventPublisher, Depends(get_event_hub)]
+EventHubDep = Annotated[LocalEventHub, Depends(get_event_hub)]
+EventLogDep = Annotated[EventLog, Depends(get_event_log)]
+RobotCommandsDep = Annotated[RobotCommandSink, Depends(get_robot_commands)]
+LoginThrottleDep = Annotated[LoginThrottle, Depends(get_login_throttle)]
+MigrationHeadDep = Annotated[str | None, Depends(get_migration_head)]
+HealthProbesDep = Annotated[Mapping[str, HealthProbe], Depends(get_health_probes)]
 
 
 async def submitted_csrf_token(request: Request) -> str | None:
@@ -148,6 +210,37 @@ def study_from_path(slug: str, session: SessionDep) -> Study:
 
 StudyDep = Annotated[Study, Depends(study_from_path)]
 
+# Each of these loads a row of the path's study: an id of another study's row is 404, so a
+# handler never sees (or changes) a neighbour's data. Declare the user before them: an
+# anonymous caller learns 401, not whether an id exists.
+
+
+def visit_from_path(study: StudyDep, session_id: RowId, session: SessionDep) -> StudySession:
+    return get_session(session, study, session_id)
+
+
+def trial_from_path(study: StudyDep, trial_id: RowId, session: SessionDep) -> Trial:
+    return get_trial(session, study, trial_id)
+
+
+def block_from_path(study: StudyDep, block_id: RowId, session: SessionDep) -> SessionBlock:
+    return get_block(session, study, block_id)
+
+
+def participant_from_path(study: StudyDep, code: str, session: SessionDep) -> Participant:
+    return get_participant(session, study, code)
+
+
+def response_from_path(study: StudyDep, response_id: RowId, session: SessionDep) -> Response:
+    return get_response(session, study, response_id)
+
+
+VisitDep = Annotated[StudySession, Depends(visit_from_path)]
+TrialDep = Annotated[Trial, Depends(trial_from_path)]
+BlockDep = Annotated[SessionBlock, Depends(block_from_path)]
+ParticipantDep = Annotated[Participant, Depends(participant_from_path)]
+ResponseDep = Annotated[Response, Depends(response_from_path)]
+
 
 TABLET_COOKIE = "hcbench_tablet"
 
@@ -162,3 +255,23 @@ def get_tablet_device(
 
 
 TabletDep = Annotated[TabletDevice, Depends(get_tablet_device)]
+
+
+@dataclass(frozen=True)
+class TabletVisit:
+    """The paired tablet making the request, its visit and the visit's study."""
+
+    device: TabletDevice
+    visit: StudySession
+    study: Study
+
+
+def get_tablet_visit(device: TabletDep, session: SessionDep) -> TabletVisit:
+    visit = session.get(StudySession, device.session_id)
+    study = session.get(Study, visit.study_id) if visit is not None else None
+    # A device row is deleted with its visit (ON DELETE CASCADE), so both exist.
+    assert visit is not None and study is not None
+    return TabletVisit(device, visit, study)
+
+
+TabletVisitDep = Annotated[TabletVisit, Depends(get_tablet_visit)]

@@ -1,9 +1,11 @@
 """Live events: what happened, for dashboards and tablets; and commands for robots.
 
-Services stay free of side effects; the flows that call them publish an :class:`Event`
-afterwards through ``app.state.events``. The default hub fans events out in-process; the
-Zenoh bus replaces the transport so that several app instances see the same events.
-Robot commands go through ``app.state.robot_commands`` on the instance where the
+Services stay free of side effects; the flows that call them (:mod:`app.flows`) publish an
+:class:`Event` afterwards through the app's hub (``EventsDep`` in a route). The default hub
+fans events out in-process; the Zenoh bus relays them so that several app instances see the
+same events. Every event is also kept in a bounded :class:`EventLog`, from which the
+server-sent event streams replay what a reconnecting browser missed. Robot commands go
+through a :class:`RobotCommandSink` (``RobotCommandsDep``) on the instance where the
 experimenter acted, so a command is sent exactly once whatever the number of instances.
 """
 
@@ -13,16 +15,20 @@ import contextlib
 import logging
 import threading
 import uuid
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime
 from typing import Any, Literal, Protocol
 
-from app.models.base import utcnow
+from hcbench_wire.clock import utcnow
 
 logger = logging.getLogger(__name__)
 
 RobotCommand = Literal["start", "stop", "abort"]
+
+TELEMETRY_TYPE = "robot.telemetry"
+EVENT_LOG_SIZE = 2000
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,33 @@ class LocalEventHub:
                 listener(event)
             except Exception:  # one broken listener must not stop the others
                 logger.exception("event listener failed for %s", event.type)
+
+
+class EventLog:
+    """The most recent events, in publication order, to replay after a dropped connection.
+
+    It listens on the hub (subscribe :meth:`append`), so it is fed from whichever thread
+    publishes: the lock makes appends and reads safe across threads.
+    """
+
+    def __init__(self, size: int = EVENT_LOG_SIZE) -> None:
+        self._events: deque[Event] = deque(maxlen=size)
+        self._lock = threading.Lock()
+
+    def append(self, event: Event) -> None:
+        if event.type == TELEMETRY_TYPE:
+            return  # positions are only interesting live; replaying old ones would mislead
+        with self._lock:
+            self._events.append(event)
+
+    def since(self, event_id: str) -> list[Event] | None:
+        """Events after ``event_id``, or None when it is no longer (or never was) in the log."""
+        with self._lock:
+            events = list(self._events)
+        for index, event in enumerate(events):
+            if event.id == event_id:
+                return events[index + 1 :]
+        return None
 
 
 class RobotCommandSink(Protocol):

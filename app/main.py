@@ -14,11 +14,11 @@ from app import __version__
 from app.config import PROJECT_ROOT, Settings, get_settings
 from app.db import head_revision, make_engine
 from app.errors import install_error_handlers
-from app.events import LocalEventHub, RecordingRobotCommands
+from app.events import EventLog, LocalEventHub, RecordingRobotCommands
 from app.middleware import BodySizeLimitMiddleware, SecurityHeadersMiddleware
 from app.routes import include_routers
 from app.security import CookieSigner
-from app.services.live import EventLog
+from app.services.health import HealthProbe
 from app.services.throttle import LoginThrottle
 
 logger = logging.getLogger("hcbench")
@@ -78,7 +78,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.signer = CookieSigner(settings.resolved_secret_key(), settings.session_max_age_s)
     app.state.migration_head = head_revision()
-    app.state.health_probes = {}
+    health_probes: dict[str, HealthProbe] = {}  # the lifespan adds the bus's
+    app.state.health_probes = health_probes
     app.state.login_throttle = LoginThrottle()
     app.state.events = LocalEventHub()
     app.state.event_log = EventLog()

@@ -8,6 +8,7 @@ from fastapi import Request
 from fastapi.responses import HTMLResponse
 from fastapi.templating import Jinja2Templates
 
+from analysis.figures import CONDITION_ORDER, condition_color
 from app import __version__
 from app.config import PROJECT_ROOT
 from app.security import CSRF_COOKIE, new_csrf_cookie
@@ -23,8 +24,6 @@ def readable_text_color(background: str) -> str:
 
 def condition_style(code: str, order: list[str] | None = None) -> str:
     """Inline style for a condition chip: the condition's chart colour, readable text."""
-    from analysis.figures import CONDITION_ORDER, condition_color  # plotly: import on first use
-
     background = condition_color(code, order or CONDITION_ORDER)
     return f"background:{background};color:{readable_text_color(background)}"
 

@@ -4,7 +4,7 @@ For each size (20 participants, the baseline, and 2,000) a migrated SQLite datab
 carton-task study filled with :func:`analysis.synthetic.synthetic_study` written through the
 models (:func:`app.services.frame_writer.write_synthetic_study`; not timed). Then:
 
-* ``statistics s``: :func:`analysis.report.study_statistics` on the in-memory frames, the bare
+* ``statistics s``: :func:`analysis.statistics.study_statistics` on the in-memory frames, the bare
   statistics with no database and no rendering (the in-run baseline of the server's work);
 * ``compute s``: :func:`app.services.results.compute_results_view`, what the first view
   after a change costs the server: load the frames from the database, the statistics, the
@@ -34,7 +34,7 @@ from typing import Any
 
 from sqlmodel import Session
 
-from analysis.report import study_statistics
+from analysis.statistics import study_statistics
 from analysis.synthetic import synthetic_study
 from app.db import make_engine, upgrade_database
 from app.models.study import StudyCreate

@@ -10,11 +10,11 @@ import sqlalchemy as sa
 from fastapi.testclient import TestClient
 from sqlmodel import Session
 
-from app.bus.robot_client import RobotClient
 from app.config import Settings
 from app.db import make_engine, upgrade_database
 from app.main import create_app
 from app.models import Role
+from hcbench_robot.client import RobotClient
 from tests import factories
 from tests.support.bus import loopback_endpoint
 from tests.support.databases import (

@@ -10,7 +10,6 @@ from typing import Any
 
 from sqlmodel import Session, select
 
-from app.bus.schemas import RobotSummaryMessage
 from app.instruments import load_instrument
 from app.models import (
     Condition,
@@ -23,7 +22,6 @@ from app.models import (
     TrialKind,
     TrialStatus,
     User,
-    utcnow,
 )
 from app.models.participant import ParticipantCreate
 from app.models.study import ConditionIn, StudyCreate
@@ -34,6 +32,8 @@ from app.services.robot_summaries import IncomingSummary, store_incoming
 from app.services.sessions import create_session, start_session
 from app.services.studies import create_study
 from app.services.users import create_api_token, create_user
+from hcbench_wire.clock import utcnow
+from hcbench_wire.schemas import RobotSummaryMessage
 
 DEFAULT_PASSWORD = "correct horse battery staple"
 _counter = itertools.count(1)

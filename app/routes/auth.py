@@ -8,7 +8,16 @@ from urllib.parse import urlsplit
 from fastapi import APIRouter, Depends, Form, Request
 from fastapi.responses import RedirectResponse, Response
 
-from app.deps import CsrfDep, CurrentUser, OptionalUser, RowId, SessionDep, SignerDep, require_csrf
+from app.deps import (
+    CurrentUser,
+    LoginThrottleDep,
+    OptionalUser,
+    RowId,
+    SessionDep,
+    SettingsDep,
+    SignerDep,
+    require_csrf,
+)
 from app.errors import ERROR_RESPONSES, NotAuthenticated
 from app.models.user import ApiTokenCreate, ApiTokenCreated, ApiTokenPublic, UserPublic
 from app.security import CSRF_COOKIE, SESSION_COOKIE, SessionClaims, new_csrf_cookie
@@ -41,13 +50,14 @@ def login_page(request: Request, user: OptionalUser, next: str = "/") -> Respons
 def login(
     request: Request,
     session: SessionDep,
+    settings: SettingsDep,
     signer: SignerDep,
+    throttle: LoginThrottleDep,
     _csrf: Annotated[None, Depends(require_csrf)],
     username: Annotated[str, Form(max_length=64)],
     password: Annotated[str, Form(max_length=1024)],
     next: Annotated[str, Form(max_length=2000)] = "/",
 ) -> Response:
-    throttle = request.app.state.login_throttle
     address = request.client.host if request.client else "unknown"
     try:
         throttle.check(username, address)
@@ -61,7 +71,6 @@ def login(
         return render(request, "login.html", context, status_code=401)
     throttle.succeeded(username)
     response = RedirectResponse(safe_next(next), status_code=303)
-    settings = request.app.state.settings
     assert user.id is not None
     response.set_cookie(
         SESSION_COOKIE,
@@ -78,7 +87,7 @@ def login(
 
 
 @pages.post("/logout")
-def logout(request: Request, session: SessionDep, user: OptionalUser, _csrf: CsrfDep) -> Response:
+def logout(session: SessionDep, user: OptionalUser) -> Response:
     if user is not None:
         user_service.end_all_sessions(session, user=user)
     response = RedirectResponse("/login", status_code=303)

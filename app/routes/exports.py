@@ -5,13 +5,12 @@ from __future__ import annotations
 import tempfile
 from typing import IO, Annotated, Literal
 
-import sqlalchemy as sa
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
-from app.deps import ExperimenterUser, SessionDep, StudyDep, ViewerUser
+from app.deps import EngineDep, ExperimenterUser, SessionDep, StudyDep, ViewerUser
 from app.errors import ERROR_RESPONSES, InvalidInput
 from app.models.study import StudyPublic
 from app.services import (
@@ -22,13 +21,6 @@ from app.services import (
 from app.services.frame_loader import protocol_sha256
 
 router = APIRouter(prefix="/api/studies", tags=["exports"], responses=ERROR_RESPONSES)
-
-
-def get_engine(request: Request) -> sa.Engine:
-    return request.app.state.engine
-
-
-EngineDep = Annotated[sa.Engine, Depends(get_engine)]
 
 
 def _stream(file: export_service.ExportFile) -> StreamingResponse:

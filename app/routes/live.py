@@ -8,13 +8,23 @@ from fastapi import APIRouter, Header, Request
 from fastapi.responses import StreamingResponse
 
 from app.db import session_scope
-from app.deps import RowId, StudyDep, ViewerUser
+from app.deps import (
+    EngineDep,
+    EventHubDep,
+    EventLogDep,
+    SessionDep,
+    StudyDep,
+    ViewerUser,
+    VisitDep,
+)
 from app.errors import ERROR_RESPONSES
-from app.services import live, sessions as session_service, studies as study_service
+from app.routes import sse
+from app.services import sessions as session_service, studies as study_service
 
 router = APIRouter(prefix="/api/studies/{slug}", tags=["live"], responses=ERROR_RESPONSES)
 
 STREAM_DOC = {200: {"content": {"text/event-stream": {}}, "description": "server-sent events"}}
+LastEventId = Annotated[str | None, Header()]
 
 
 @router.get(
@@ -23,23 +33,34 @@ STREAM_DOC = {200: {"content": {"text/event-stream": {}}, "description": "server
     response_class=StreamingResponse,
     responses=STREAM_DOC,
 )
-async def study_events(
+def study_events(
     request: Request,
+    db: SessionDep,
+    engine: EngineDep,
+    hub: EventHubDep,
+    log: EventLogDep,
     _user: ViewerUser,
     study: StudyDep,
-    last_event_id: Annotated[str | None, Header()] = None,
+    last_event_id: LastEventId = None,
 ) -> StreamingResponse:
-    engine, slug = request.app.state.engine, study.slug
+    slug = study.slug
 
     def snapshot() -> dict[str, Any]:
-        with session_scope(engine) as db:
-            current = study_service.get_study(db, slug)
-            return {"study": study_service.study_public(db, current).model_dump(mode="json")}
+        with session_scope(engine) as snapshot_db:
+            current = study_service.get_study(snapshot_db, slug)
+            return {
+                "study": study_service.study_public(snapshot_db, current).model_dump(mode="json")
+            }
 
-    stream = live.event_stream(
-        request, scope=live.StreamScope(slug), snapshot=snapshot, last_event_id=last_event_id
+    stream = sse.event_stream(
+        request,
+        hub=hub,
+        log=log,
+        wants=sse.StreamScope(slug).wants,
+        snapshot=snapshot,
+        last_event_id=last_event_id,
     )
-    return StreamingResponse(stream, media_type="text/event-stream", headers=live.SSE_HEADERS)
+    return sse.sse_response(stream, request_db=db)
 
 
 @router.get(
@@ -48,24 +69,33 @@ async def study_events(
     response_class=StreamingResponse,
     responses=STREAM_DOC,
 )
-async def session_events(
+def session_events(
     request: Request,
+    db: SessionDep,
+    engine: EngineDep,
+    hub: EventHubDep,
+    log: EventLogDep,
     _user: ViewerUser,
     study: StudyDep,
-    session_id: RowId,
-    last_event_id: Annotated[str | None, Header()] = None,
+    visit: VisitDep,  # 404 before the stream starts
+    last_event_id: LastEventId = None,
 ) -> StreamingResponse:
-    engine, slug = request.app.state.engine, study.slug
+    slug, session_id = study.slug, visit.id
+    assert session_id is not None
 
     def snapshot() -> dict[str, Any]:
-        with session_scope(engine) as db:
-            current = study_service.get_study(db, slug)
-            visit = session_service.get_session(db, current, session_id)
-            state = session_service.session_state(db, study=current, visit=visit)
+        with session_scope(engine) as snapshot_db:
+            current = study_service.get_study(snapshot_db, slug)
+            current_visit = session_service.get_session(snapshot_db, current, session_id)
+            state = session_service.session_state(snapshot_db, study=current, visit=current_visit)
             return {"session": state.model_dump(mode="json")}
 
-    with session_scope(engine) as db:
-        session_service.get_session(db, study, session_id)  # 404 before streaming starts
-    scope = live.StreamScope(slug, session_id)
-    stream = live.event_stream(request, scope=scope, snapshot=snapshot, last_event_id=last_event_id)
-    return StreamingResponse(stream, media_type="text/event-stream", headers=live.SSE_HEADERS)
+    stream = sse.event_stream(
+        request,
+        hub=hub,
+        log=log,
+        wants=sse.StreamScope(slug, session_id).wants,
+        snapshot=snapshot,
+        last_event_id=last_event_id,
+    )
+    return sse.sse_response(stream, request_db=db)

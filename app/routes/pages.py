@@ -7,9 +7,8 @@ from typing import Annotated
 from fastapi import APIRouter, Form, Request
 from fastapi.responses import RedirectResponse, Response
 
-from app.deps import ROLE_RANK, PageUser, RowId, SessionDep, SettingsDep, StudyDep
+from app.deps import ROLE_RANK, PageUser, RowId, SessionDep, SettingsDep, StudyDep, VisitDep
 from app.models import Role, User
-from app.models.base import utcnow
 from app.services import (
     participants as participant_service,
     protocols as protocol_service,
@@ -21,6 +20,7 @@ from app.services import (
 )
 from app.services.studies import conditions_by_id
 from app.templating import condition_style, render
+from hcbench_wire.clock import utcnow
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
 
@@ -94,7 +94,7 @@ def study_page(
 
 
 @router.get("/studies/{slug}/results")
-def results_page(request: Request, db: SessionDep, user: PageUser, study: StudyDep) -> Response:
+def results_page(request: Request, user: PageUser, study: StudyDep) -> Response:
     from plotly import __version__ as plotly_version
 
     protocol = protocol_service.study_protocol(study)
@@ -108,9 +108,8 @@ def results_page(request: Request, db: SessionDep, user: PageUser, study: StudyD
 
 @router.get("/studies/{slug}/sessions/{session_id}")
 def console_page(
-    request: Request, db: SessionDep, user: PageUser, study: StudyDep, session_id: RowId
+    request: Request, db: SessionDep, user: PageUser, study: StudyDep, visit: VisitDep
 ) -> Response:
-    visit = session_service.get_session(db, study, session_id)
     state = session_service.session_state(db, study=study, visit=visit)
     codes = [c.code for c in conditions_by_id(db, study).values()]
     protocol = protocol_service.study_protocol(study)
@@ -127,7 +126,7 @@ def console_page(
         "room": room,
         "robot_id": protocol.robot_id,
         "condition_styles": {code: condition_style(code, codes) for code in codes},
-        "session_id": session_id,
+        "session_id": visit.id,
         "participant": state.participant,
         "can_write": can_write(user),
     }

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 from sqlmodel import Session
 
 from app import flows
-from app.deps import ExperimenterUser, SessionDep, StudyDep, ViewerUser
+from app.deps import EventsDep, ExperimenterUser, ParticipantDep, SessionDep, StudyDep, ViewerUser
 from app.errors import ERROR_RESPONSES
 from app.models import Participant
 from app.models.participant import (
@@ -39,33 +39,33 @@ def list_participants(
 
 @router.post("", status_code=201, summary="Enrol a participant (allocates the next sequence row)")
 def enrol(
-    request: Request,
     db: SessionDep,
+    events: EventsDep,
     user: ExperimenterUser,
     study: StudyDep,
     body: ParticipantCreate,
 ) -> ParticipantPublic:
-    participant = participant_service.enrol_participant(
-        db, study=study, participant_create=body, actor=user
-    )
-    flows.participant_changed(
-        request.app.state, study=study, code=participant.code, what="enrolled"
+    participant = flows.enrol_participant(
+        db, events=events, study=study, participant_create=body, actor=user
     )
     return participant_public(db, participant)
 
 
 @router.get("/{code}", summary="One participant")
 def get_participant(
-    db: SessionDep, _user: ViewerUser, study: StudyDep, code: str
+    db: SessionDep, _user: ViewerUser, participant: ParticipantDep
 ) -> ParticipantPublic:
-    return participant_public(db, participant_service.get_participant(db, study, code))
+    return participant_public(db, participant)
 
 
 @router.patch("/{code}", summary="Update demographics or notes")
 def update_participant(
-    db: SessionDep, user: ExperimenterUser, study: StudyDep, code: str, body: ParticipantUpdate
+    db: SessionDep,
+    user: ExperimenterUser,
+    study: StudyDep,
+    participant: ParticipantDep,
+    body: ParticipantUpdate,
 ) -> ParticipantPublic:
-    participant = participant_service.get_participant(db, study, code)
     participant = participant_service.update_participant(
         db, study=study, participant=participant, update=body, actor=user
     )
@@ -74,26 +74,28 @@ def update_participant(
 
 @router.post("/{code}/withdraw", summary="Withdraw (frees the sequence row; reason kept)")
 def withdraw(
-    request: Request,
     db: SessionDep,
+    events: EventsDep,
     user: ExperimenterUser,
     study: StudyDep,
-    code: str,
+    participant: ParticipantDep,
     body: Withdrawal,
 ) -> ParticipantPublic:
-    participant = participant_service.get_participant(db, study, code)
-    participant = participant_service.withdraw_participant(
-        db, study=study, participant=participant, reason=body.reason, actor=user
+    participant = flows.withdraw_participant(
+        db, events=events, study=study, participant=participant, reason=body.reason, actor=user
     )
-    flows.participant_changed(request.app.state, study=study, code=code, what="withdrawn")
     return participant_public(db, participant)
 
 
 @router.post("/{code}/sessions", status_code=201, summary="Generate and freeze the visit plan")
 def create_session(
-    request: Request, db: SessionDep, user: ExperimenterUser, study: StudyDep, code: str
+    db: SessionDep,
+    events: EventsDep,
+    user: ExperimenterUser,
+    study: StudyDep,
+    participant: ParticipantDep,
 ) -> SessionState:
-    participant = participant_service.get_participant(db, study, code)
-    visit = session_service.create_session(db, study=study, participant=participant, actor=user)
-    flows.participant_changed(request.app.state, study=study, code=code, what="visit_planned")
+    visit = flows.create_session(
+        db, events=events, study=study, participant=participant, actor=user
+    )
     return session_service.session_state(db, study=study, visit=visit)

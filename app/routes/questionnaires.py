@@ -4,11 +4,21 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse
 
 from app import flows
-from app.deps import MAX_ROW_ID, ExperimenterUser, RowId, SessionDep, StudyDep, ViewerUser
+from app.deps import (
+    MAX_ROW_ID,
+    EventsDep,
+    ExperimenterUser,
+    ResponseDep,
+    SessionDep,
+    SettingsDep,
+    StudyDep,
+    ViewerUser,
+    VisitDep,
+)
 from app.errors import ERROR_RESPONSES
 from app.models.questionnaire import (
     CorrectionCreate,
@@ -17,11 +27,7 @@ from app.models.questionnaire import (
     ResponseSubmit,
     TabletStatus,
 )
-from app.services import (
-    questionnaires as questionnaire_service,
-    sessions as session_service,
-    tablets as tablet_service,
-)
+from app.services import questionnaires as questionnaire_service, tablets as tablet_service
 
 router = APIRouter(prefix="/api/studies/{slug}", tags=["questionnaires"], responses=ERROR_RESPONSES)
 
@@ -32,30 +38,23 @@ router = APIRouter(prefix="/api/studies/{slug}", tags=["questionnaires"], respon
     summary="A short code (and QR code) for a tablet to join this visit",
 )
 def create_pairing(
-    request: Request, db: SessionDep, user: ExperimenterUser, study: StudyDep, session_id: RowId
+    db: SessionDep, settings: SettingsDep, user: ExperimenterUser, visit: VisitDep
 ) -> PairingPublic:
-    visit = session_service.get_session(db, study, session_id)
-    public_url = request.app.state.settings.resolved_public_url
-    return tablet_service.create_pairing(db, visit=visit, public_url=public_url, actor=user)
+    return tablet_service.create_pairing(
+        db, visit=visit, public_url=settings.resolved_public_url, actor=user
+    )
 
 
 @router.get("/sessions/{session_id}/tablet", summary="Is a tablet paired, and how far is it?")
-def tablet_status(
-    db: SessionDep, _user: ViewerUser, study: StudyDep, session_id: RowId
-) -> TabletStatus:
-    visit = session_service.get_session(db, study, session_id)
+def tablet_status(db: SessionDep, _user: ViewerUser, visit: VisitDep) -> TabletStatus:
     return tablet_service.tablet_status(db, visit=visit)
 
 
 @router.delete("/sessions/{session_id}/tablet", summary="Unpair the visit's tablets")
 def unpair(
-    request: Request, db: SessionDep, user: ExperimenterUser, study: StudyDep, session_id: RowId
+    db: SessionDep, events: EventsDep, user: ExperimenterUser, study: StudyDep, visit: VisitDep
 ) -> dict[str, int]:
-    visit = session_service.get_session(db, study, session_id)
-    count = tablet_service.unpair_session(db, visit=visit, actor=user)
-    flows.session_changed(
-        request.app.state, study=study, session_id=session_id, what="tablet_unpaired"
-    )
+    count = flows.unpair_session(db, events=events, study=study, visit=visit, actor=user)
     return {"unpaired": count}
 
 
@@ -65,21 +64,16 @@ def unpair(
     summary="Enter a questionnaire answered on paper (same checks as the tablet)",
 )
 def enter_paper_response(
-    request: Request,
     db: SessionDep,
+    events: EventsDep,
     user: ExperimenterUser,
     study: StudyDep,
-    session_id: RowId,
+    visit: VisitDep,
     body: ResponseSubmit,
 ) -> JSONResponse:
-    visit = session_service.get_session(db, study, session_id)
-    response, created = questionnaire_service.submit_response(
-        db, study=study, visit=visit, submission=body, entered_by=user
+    response, created = flows.submit_response(
+        db, events=events, study=study, visit=visit, submission=body, entered_by=user
     )
-    if created:
-        flows.session_changed(
-            request.app.state, study=study, session_id=session_id, what="questionnaire_submitted"
-        )
     public = questionnaire_service.response_public(db, study=study, response=response)
     return JSONResponse(public.model_dump(mode="json"), status_code=201 if created else 200)
 
@@ -99,9 +93,8 @@ def list_responses(
 
 @router.get("/responses/{response_id}", summary="One submitted questionnaire")
 def get_response(
-    db: SessionDep, _user: ViewerUser, study: StudyDep, response_id: RowId
+    db: SessionDep, _user: ViewerUser, study: StudyDep, response: ResponseDep
 ) -> ResponsePublic:
-    response = questionnaire_service.get_response(db, study, response_id)
     return questionnaire_service.response_public(db, study=study, response=response)
 
 
@@ -114,10 +107,9 @@ def correct(
     db: SessionDep,
     user: ExperimenterUser,
     study: StudyDep,
-    response_id: RowId,
+    response: ResponseDep,
     body: CorrectionCreate,
 ) -> ResponsePublic:
-    response = questionnaire_service.get_response(db, study, response_id)
     questionnaire_service.correct_answer(
         db, study=study, response=response, correction=body, actor=user
     )

@@ -4,11 +4,20 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query
 
-from app.deps import ExperimenterUser, RowId, RowOffset, SessionDep, SettingsDep, ViewerUser
+from app import flows
+from app.deps import (
+    EventsDep,
+    ExperimenterUser,
+    RowId,
+    RowOffset,
+    SessionDep,
+    SettingsDep,
+    ViewerUser,
+)
 from app.errors import ERROR_RESPONSES
-from app.models import SummaryStatus, utcnow
+from app.models import SummaryStatus
 from app.models.robot import (
     RobotDeadLetterDetail,
     RobotDeadLetterPublic,
@@ -17,8 +26,8 @@ from app.models.robot import (
     SummaryAttach,
     SummaryDiscard,
 )
-from app.robot_flows import attach_summary, discard_summary
 from app.services import robot_summaries, robots as robot_service
+from hcbench_wire.clock import utcnow
 
 router = APIRouter(prefix="/api", tags=["robots"], responses=ERROR_RESPONSES)
 
@@ -60,14 +69,14 @@ def get_summary(session: SessionDep, _user: ViewerUser, summary_id: RowId) -> Ro
     summary="Attach a summary to a trial (experimenter); replace=true swaps out the current one",
 )
 def attach(
-    request: Request,
     session: SessionDep,
+    events: EventsDep,
     user: ExperimenterUser,
     summary_id: RowId,
     body: SummaryAttach,
 ) -> RobotSummaryPublic:
-    return attach_summary(
-        session, request.app.state.events, summary_id=summary_id, attach=body, actor=user
+    return flows.attach_summary(
+        session, events=events, summary_id=summary_id, attach=body, actor=user
     )
 
 
@@ -76,14 +85,14 @@ def attach(
     summary="Set a summary aside with a reason (experimenter); it is kept but never used",
 )
 def discard(
-    request: Request,
     session: SessionDep,
+    events: EventsDep,
     user: ExperimenterUser,
     summary_id: RowId,
     body: SummaryDiscard,
 ) -> RobotSummaryPublic:
-    return discard_summary(
-        session, request.app.state.events, summary_id=summary_id, reason=body.reason, actor=user
+    return flows.discard_summary(
+        session, events=events, summary_id=summary_id, reason=body.reason, actor=user
     )
 
 

@@ -6,8 +6,8 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from app.bus.schemas import wire_schema, wire_schema_index
-from app.errors import ERROR_RESPONSES
+from app.errors import ERROR_RESPONSES, NotFound
+from hcbench_wire.schemas import UnknownSchema, wire_schema, wire_schema_index
 
 router = APIRouter(prefix="/api/schemas", tags=["wire schemas"], responses=ERROR_RESPONSES)
 
@@ -19,4 +19,7 @@ def list_schemas() -> dict[str, dict[str, str]]:
 
 @router.get("/{name}", summary="The JSON Schema of one payload (see docs/robot-integration.md)")
 def get_schema(name: str) -> dict[str, Any]:
-    return wire_schema(name)
+    try:
+        return wire_schema(name)
+    except UnknownSchema as exc:  # the wire package knows no HTTP; this is its 404
+        raise NotFound(str(exc)) from None

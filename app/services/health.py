@@ -1,14 +1,17 @@
-"""What /healthz reports."""
+"""What /healthz reports: the database (reachable, migrated) and each probed component."""
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import sqlalchemy as sa
-from fastapi import FastAPI
 
 from app import __version__
 from app.db import current_revision
+
+HealthProbe = Callable[[], Mapping[str, Any]]
+"""Reports one component (e.g. the robot bus); ``"ok": False`` makes the server degraded."""
 
 
 def database_health(engine: sa.Engine, head: str | None) -> dict[str, Any]:
@@ -30,10 +33,13 @@ def database_health(engine: sa.Engine, head: str | None) -> dict[str, Any]:
     return report
 
 
-def health_report(app: FastAPI) -> dict[str, Any]:
-    database = database_health(app.state.engine, app.state.migration_head)
+def health_report(
+    *, engine: sa.Engine, migration_head: str | None, probes: Mapping[str, HealthProbe]
+) -> dict[str, Any]:
+    """``status``: down without a migrated database, degraded when a probe is not ok."""
+    database = database_health(engine, migration_head)
     components: dict[str, Any] = {"database": database}
-    for name, probe in getattr(app.state, "health_probes", {}).items():
+    for name, probe in probes.items():
         components[name] = probe()
     if not database["ok"]:
         status = "down"

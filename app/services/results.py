@@ -1,7 +1,7 @@
 """What the live results page draws: the statistics as HTML tables and plotly figures.
 
 The page and the downloadable report are built from the same pieces
-(:func:`analysis.report.html_tables`, :func:`analysis.report.figures`), so what the
+(:func:`analysis.html_report.html_tables`, :func:`analysis.figures.study_figures`), so what the
 experimenter watches during the study is what the analyst later exports.
 """
 
@@ -19,6 +19,9 @@ from typing import Any
 import sqlalchemy as sa
 from sqlmodel import Session, select
 
+from analysis.figures import study_figures
+from analysis.html_report import html_tables
+from analysis.statistics import data_quality
 from app.models import (
     AnswerCorrection,
     AuditEvent,
@@ -29,9 +32,9 @@ from app.models import (
     StudySession,
     Trial,
 )
-from app.models.base import utcnow
 from app.services.frame_loader import load_study_frames
 from app.services.statistics import MIN_SECONDS_PER_ITEM, study_statistics_for
+from hcbench_wire.clock import utcnow
 
 logger = logging.getLogger(__name__)
 
@@ -200,11 +203,9 @@ def compute_results_view(session: Session, study: Study, filters: ResultFilters)
         (figure name -> plotly JSON with ``data`` and ``layout``; a figure without data yet
         is absent).
     """
-    from analysis import report  # plotly and pingouin: import on first use
-
     statistics = study_statistics_for(session, study, **asdict(filters))
     figures = {
-        name: plain_json(figure.to_dict()) for name, figure in report.figures(statistics).items()
+        name: plain_json(figure.to_dict()) for name, figure in study_figures(statistics).items()
     }
     return {
         "study": study.slug,
@@ -213,7 +214,7 @@ def compute_results_view(session: Session, study: Study, filters: ResultFilters)
         "synthetic": statistics["synthetic"],
         "n": statistics["n"],
         "quality_counts": statistics["quality"]["counts"],
-        "tables": report.html_tables(statistics),
+        "tables": html_tables(statistics),
         "figures": figures,
     }
 
@@ -230,8 +231,6 @@ def quality_flag_counts(session: Session, study: Study) -> dict[str, int]:
 
 
 def _quality_flag_counts(session: Session, study: Study) -> dict[str, int]:
-    from analysis.report import data_quality
-
     frames = load_study_frames(session, study)
     human = [code for code, kind in frames.condition_kinds.items() if kind == "human"]
     quality = data_quality(

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+import itertools
 import threading
 from pathlib import Path
 
@@ -10,27 +10,14 @@ import httpx
 import pytest
 
 from tests.support.server import hcbench, running_server, server_env, setup_and_read_admin
+from tests.support.sse import sse_events
 
 pytestmark = pytest.mark.slow
 
 
 def read_events(response: httpx.Response, count: int) -> list[tuple[str | None, str, dict]]:
-    """Parse ``count`` server-sent events (id, event, data) from a streaming response."""
-    events: list[tuple[str | None, str, dict]] = []
-    current: dict[str, str] = {}
-    for line in response.iter_lines():
-        if line.startswith((":", "retry:")):
-            continue
-        if not line:
-            if "event" in current:
-                events.append((current.get("id"), current["event"], json.loads(current["data"])))
-                if len(events) == count:
-                    return events
-            current = {}
-            continue
-        key, _, value = line.partition(": ")
-        current[key] = value
-    return events
+    """The first ``count`` server-sent events (id, event, data) of a streaming response."""
+    return list(itertools.islice(sse_events(response.iter_lines()), count))
 
 
 def test_session_stream_snapshot_live_and_resume(tmp_path: Path) -> None:
@@ -44,17 +31,21 @@ def test_session_stream_snapshot_live_and_resume(tmp_path: Path) -> None:
         sid = api.post("/api/studies/demo/participants/P001/sessions").json()["id"]
         url = f"{server.base_url}/api/studies/demo/sessions/{sid}/events"
         received: list = []
+        subscribed = threading.Event()
 
         def listen() -> None:
             with httpx.stream("GET", url, headers=headers, timeout=20) as response:
                 assert response.headers["content-type"].startswith("text/event-stream")
-                received.extend(read_events(response, 3))
+                events = sse_events(response.iter_lines())
+                # The stream subscribes before it reads the snapshot: from here on, nothing
+                # published is missed.
+                received.append(next(events))
+                subscribed.set()
+                received.extend(itertools.islice(events, 2))
 
         listener = threading.Thread(target=listen)
         listener.start()
-        import time
-
-        time.sleep(0.8)  # let the stream subscribe
+        assert subscribed.wait(timeout=20), "no snapshot"
         api.post(f"/api/studies/demo/sessions/{sid}/start")
         state = api.get(f"/api/studies/demo/sessions/{sid}").json()
         api.post(f"/api/studies/demo/trials/{state['next_action']['trial_id']}/start")

@@ -3,7 +3,7 @@ telemetry (20 Hz) and run summaries over Zenoh, every client retrying until ackn
 
 Shared by the crash test (tests/reliability) and the load benchmark (bench/load.py). All
 traffic stays on 127.0.0.1; the Zenoh sessions connect to one loopback endpoint, with
-multicast scouting off (``app.bus.session.zenoh_config``).
+multicast scouting off (``hcbench_wire.zenoh_config``).
 """
 
 from __future__ import annotations
@@ -20,10 +20,10 @@ from typing import Any
 import httpx
 from sqlmodel import Session
 
-from app.bus.robot_client import RobotClient
 from app.db import make_engine
 from app.security import CSRF_COOKIE, CookieSigner, new_csrf_cookie
 from app.services import questionnaires, tablets
+from hcbench_robot.client import RobotClient
 from tests import factories
 
 SUBMIT_PATH = "/api/tablet/responses"

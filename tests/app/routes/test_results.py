@@ -7,7 +7,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlmodel import Session
 
-from analysis.report import html_tables
+from analysis.html_report import html_tables
 from app.services.demo import load_demo_study
 from tests import factories
 from tests.support.web import login_with_form

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi.testclient import TestClient
 from sqlmodel import Session
 
-from app.services import sessions as session_service
+from app.services import participants as participant_service, sessions as session_service
 from app.services.studies import get_study
 from tests import factories
 
@@ -158,3 +158,24 @@ def test_ids_from_another_study_are_404(
     response = client.get(f"/api/studies/two/sessions/{visit.id}", headers=experimenter_headers)
     assert response.status_code == 404
     assert f"No session {visit.id} in study 'two'" in response.json()["detail"]
+
+    (trial, *_) = session_service.session_trials(db, visit)
+    (participant,) = participant_service.list_participants(db, one)
+    (block, *_) = session_service.session_blocks(db, visit)
+    refused = {
+        ("GET", f"/trials/{trial.id}"): f"No trial {trial.id} in study 'two'",
+        ("POST", f"/trials/{trial.id}/start"): f"No trial {trial.id} in study 'two'",
+        ("POST", f"/sessions/{visit.id}/start"): f"No session {visit.id} in study 'two'",
+        ("GET", f"/sessions/{visit.id}/events"): f"No session {visit.id} in study 'two'",
+        ("POST", f"/sessions/{visit.id}/tablet/pairing"): f"No session {visit.id} in study 'two'",
+        ("POST", f"/blocks/{block.id}/override"): f"No block {block.id} in study 'two'",
+        ("GET", f"/participants/{participant.code}"): f"No participant '{participant.code}'",
+    }
+    for (method, path), detail in refused.items():
+        response = client.request(
+            method, f"/api/studies/two{path}", json={"reason": "x"}, headers=experimenter_headers
+        )
+        assert response.status_code == 404, (method, path, response.text)
+        assert detail in response.json()["detail"]
+    db.refresh(trial)
+    assert trial.status == "planned"  # the refused start changed nothing

@@ -14,6 +14,7 @@ from app.instruments import load_instrument
 from app.models import Answer, AuditEvent, BlockStatus, Response, SessionBlock, TabletDevice
 from app.services.questionnaires import item_order
 from tests import factories
+from tests.support.sse import sse_events
 from tests.support.tablet import TabletClient
 
 ROSAS_ITEMS = [item.id for item in load_instrument("rosas").items]
@@ -388,3 +389,28 @@ def test_a_study_with_rosas_and_godspeed_asks_both_in_turn(
     assert stored["scores"]["likeability"]["score_norm"] == pytest.approx(0.75)  # (4-1)/4
     db.refresh(block)
     assert block.status == BlockStatus.completed
+
+
+def test_the_tablet_stream_sends_its_state_again_when_the_visit_changes(
+    client: TestClient, app, db: Session, tablet, visit, experimenter_headers
+) -> None:  # type: ignore[no-untyped-def]
+    with tablet.http.stream("GET", "/api/tablet/events") as stream:
+        assert stream.headers["content-type"].startswith("text/event-stream")
+        received = sse_events(stream.iter_lines())
+        _id, kind, state = next(received)
+        assert kind == "state" and state == tablet.state().json()
+        assert state["state"] == "questionnaire"
+        assert app.state.engine.pool.checkedout() == 0  # the stream holds no connection
+        block_id = state["questionnaire"]["block_id"]
+        # The tablet's own progress is not news to it; the experimenter's paper entry is.
+        client_id = state["questionnaire"]["client_id"]
+        progress = {"client_id": client_id, "answers": {ROSAS_ITEMS[0]: 5}}
+        assert tablet.draft(block_id, "rosas", progress).status_code == 200
+        paper = submission(state)
+        client.post(
+            f"/api/studies/tab/sessions/{visit.id}/responses",
+            json={**paper, "client_id": str(uuid.uuid4())},
+            headers=experimenter_headers,
+        ).raise_for_status()
+        _id, kind, state = next(received)
+        assert kind == "state" and state["state"] == "waiting"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from sqlmodel import Session, select
 
-from analysis.report import study_statistics
+from analysis.statistics import study_statistics
 from analysis.synthetic import HH_TARGETS, PAPER_TABLE_II, synthetic_study
 from app.errors import Conflict
 from app.models import Participant, Response, RobotSummary, Study

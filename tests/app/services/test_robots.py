@@ -6,8 +6,9 @@ from datetime import timedelta
 
 from sqlmodel import Session
 
-from app.models import TrialStatus, utcnow
+from app.models import TrialStatus
 from app.services.robots import assignment_for, list_robots, record_presence
+from hcbench_wire.clock import utcnow
 from tests import factories
 
 
