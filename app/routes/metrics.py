@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated
 
-from app.deps import RowId, SessionDep, ViewerUser
+from fastapi import APIRouter, Query
+
+from app.deps import SessionDep, StudyDep, TrialDep, ViewerUser
 from app.errors import ERROR_RESPONSES
 from app.models.robot import ConditionMetricsPublic, TrialMetricsPublic
 from app.services import robot_metrics
+from app.services.statistics import StudyFilters
 
 router = APIRouter(prefix="/api/studies", tags=["metrics"], responses=ERROR_RESPONSES)
 
@@ -17,16 +20,20 @@ router = APIRouter(prefix="/api/studies", tags=["metrics"], responses=ERROR_RESP
     summary="The six robot-centered metrics of a trial, each a value or a reason",
 )
 def trial_metrics(
-    session: SessionDep, _user: ViewerUser, slug: str, trial_id: RowId
+    session: SessionDep, _user: ViewerUser, study: StudyDep, trial: TrialDep
 ) -> TrialMetricsPublic:
-    return robot_metrics.trial_metrics(session, slug=slug, trial_id=trial_id)
+    return robot_metrics.trial_metrics(session, study, trial)
 
 
 @router.get(
     "/{slug}/metrics",
-    summary="Per condition (by_scenario: per condition and scenario), over completed trials",
+    summary="Per condition (by_scenario: per condition and scenario): Table II's means",
 )
 def study_metrics(
-    session: SessionDep, _user: ViewerUser, slug: str, by_scenario: bool = False
+    session: SessionDep,
+    _user: ViewerUser,
+    study: StudyDep,
+    filters: Annotated[StudyFilters, Query()],
+    by_scenario: bool = False,
 ) -> list[ConditionMetricsPublic]:
-    return robot_metrics.study_metrics(session, slug=slug, by_scenario=by_scenario)
+    return robot_metrics.study_metrics(session, study, filters=filters, by_scenario=by_scenario)

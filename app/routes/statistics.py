@@ -10,6 +10,7 @@ from fastapi.responses import HTMLResponse, PlainTextResponse, Response
 from app.deps import SessionDep, StudyDep, ViewerUser
 from app.errors import ERROR_RESPONSES
 from app.services import statistics as statistics_service
+from app.services.statistics import StudyFilters
 
 router = APIRouter(prefix="/api/studies", tags=["statistics"], responses=ERROR_RESPONSES)
 
@@ -18,14 +19,6 @@ REPORT_CSP = (
     "default-src 'none'; script-src 'unsafe-inline' 'unsafe-eval'; "
     "style-src 'unsafe-inline'; img-src data:; font-src data:; frame-ancestors 'none'"
 )
-
-ScenarioQuery = Annotated[
-    str | None, Query(description="only the condition trials of this scenario")
-]
-AbortedQuery = Annotated[bool, Query(description="keep aborted visits and withdrawn participants")]
-FlaggedQuery = Annotated[
-    bool, Query(description="leave out straight-lined and too-fast questionnaires")
-]
 
 
 @router.get(
@@ -47,19 +40,12 @@ def study_statistics(
     db: SessionDep,
     _user: ViewerUser,
     study: StudyDep,
+    filters: Annotated[StudyFilters, Query()],
     format: Literal["json", "html", "latex"] = "json",
-    scenario: ScenarioQuery = None,
-    include_aborted: AbortedQuery = False,
-    exclude_flagged: FlaggedQuery = False,
 ) -> dict[str, Any] | Response:
-    filters = {
-        "scenario": scenario,
-        "include_aborted": include_aborted,
-        "exclude_flagged": exclude_flagged,
-    }
     if format == "json":
-        return statistics_service.study_statistics_for(db, study, **filters)
-    text = statistics_service.study_report(db, study, format, **filters)
+        return statistics_service.study_statistics_for(db, study, **filters.model_dump())
+    text = statistics_service.study_report(db, study, format, **filters.model_dump())
     if format == "html":
         return HTMLResponse(text, headers={"Content-Security-Policy": REPORT_CSP})
     return PlainTextResponse(text, media_type="application/x-latex; charset=utf-8")

@@ -8,11 +8,9 @@ the loader itself uses), so every reader sees the same numbers:
   value (``corrected`` says which); items map to factors through the instrument files;
 * responses are scored by :func:`analysis.frames.responses_from_answers`, with the total time
   the tablet recorded where there is one;
-* condition trials get T^h from the same visit's latest completed human-alone run of the
-  scenario, the robot's figures from their assigned summary (recomputed from the trajectory
-  when one was sent, :func:`app.services.robot_summaries.effective_figures`), and T^r, D^r from
-  the completed robot-alone runs that have a summary, as ``app/services/robot_metrics.py``
-  does; the metrics and the block's factor scores come from :mod:`analysis.frames`.
+* condition trials and their metrics come from the one gatherer of trial inputs,
+  :mod:`app.services.trial_inputs` (the metrics API reads them there too); the block's factor
+  scores from :mod:`analysis.frames`.
 
 Nothing is filtered here: aborted visits, withdrawn participants and flagged responses are
 all loaded; :mod:`app.services.statistics` applies the documented filters.
@@ -35,9 +33,7 @@ import sqlalchemy as sa
 from sqlmodel import Session, col, select
 
 from analysis import frames as tidy
-from analysis.rcm import METRICS
 from analysis.synthetic import SYNTHETIC_NOTE
-from app.errors import Conflict
 from app.instruments import Instrument, item_factor_map, load_instrument, reverse_keyed_items
 from app.models import (
     Answer,
@@ -45,19 +41,18 @@ from app.models import (
     Condition,
     Participant,
     Response,
-    RobotSummary,
     SessionBlock,
     Study,
     StudySession,
-    SummaryStatus,
-    Trial,
-    TrialKind,
-    TrialStatus,
 )
 from app.services.protocols import study_protocol
-from app.services.robot_metrics import NO_SUMMARY_REASON
-from app.services.robot_summaries import effective_figures
 from app.services.studies import study_conditions
+from app.services.trial_inputs import (
+    SESSION_COLUMNS,
+    gather_trial_inputs,
+    study_visits,
+    trials_with_metrics,
+)
 
 __all__ = [
     "ANSWER_ARROW_TYPES",
@@ -75,11 +70,6 @@ __all__ = [
 
 #: Answer rows fetched per round trip (a server-side cursor on PostgreSQL).
 ANSWER_BATCH_ROWS = 50_000
-
-#: Columns of :attr:`StudyFrames.sessions` (not an export dataset; the filters use it).
-SESSION_COLUMNS = ("session_id", "participant", "status")
-
-_ROBOT_ONLY_METRICS = tuple(m for m in METRICS if m != "R_extra_h")
 
 
 @dataclass(frozen=True)
@@ -535,7 +525,6 @@ def load_study_frames(session: Session, study: Study, *, with_answers: bool = Tr
     """
     protocol = study_protocol(study)
     conditions = study_conditions(session, study)
-    by_id = {c.id: c for c in conditions}
     instruments = study_instrument_set(session, study)
 
     # Scored batch by batch, so without the answers the memory is that of the responses only.
@@ -547,16 +536,10 @@ def load_study_frames(session: Session, study: Study, *, with_answers: bool = Tr
     responses = pd.concat(response_parts, ignore_index=True)
     answers = pd.concat(answer_parts, ignore_index=True)[answer_frame_columns()]
 
-    participants, sessions = _participants_and_sessions(session, study)
-    trial_inputs, robot_baselines = _trial_inputs(session, study, by_id, sessions)
-    try:
-        trials = tidy.trials_with_metrics(trial_inputs, robot_baselines)
-    except ValueError as exc:
-        raise Conflict(
-            f"The stored robot figures of study {study.slug!r} cannot be analysed: {exc}. "
-            "Discard or replace that trial's robot summary."
-        ) from None
-    trials = _reasons_that_say_what_to_do(trials)
+    participants = _participants(session, study)
+    sessions = study_visits(session, study)
+    inputs = gather_trial_inputs(session, study, conditions=conditions, sessions=sessions)
+    trials = trials_with_metrics(study, inputs)
     trials = tidy.trials_with_scores(trials, responses, factors=instruments.factors)
 
     synthetic = bool(participants["synthetic"].any()) if len(participants) else False
@@ -565,7 +548,7 @@ def load_study_frames(session: Session, study: Study, *, with_answers: bool = Tr
         responses=responses,
         trials=trials,
         participants=participants,
-        robot_baselines=robot_baselines,
+        robot_baselines=inputs.robot_baselines,
         sessions=sessions,
         instruments=instruments,
         conditions=[c.code for c in conditions],
@@ -590,7 +573,7 @@ def _check(loaded: StudyFrames) -> None:
     tidy.check_robot_baselines(loaded.robot_baselines)
 
 
-def _participants_and_sessions(session: Session, study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
+def _participants(session: Session, study: Study) -> pd.DataFrame:
     connection = session.connection()  # Core rows: the ORM's entities cost more than the query
     people = connection.execute(
         sa.select(
@@ -629,175 +612,4 @@ def _participants_and_sessions(session: Session, study: Study) -> tuple[pd.DataF
         participants[column] = participants[column].astype("Int64")
     participants["enrolled_at"] = pd.to_datetime(participants["enrolled_at"], utc=True)
     participants["synthetic"] = participants["synthetic"].astype(bool)
-    code_of = {p.id: p.code for p in people}
-    visits = connection.execute(
-        sa.select(StudySession.id, StudySession.participant_id, StudySession.status)
-        .where(StudySession.study_id == study.id)
-        .order_by(col(StudySession.id))
-    )
-    sessions = pd.DataFrame(
-        [(v.id, code_of.get(v.participant_id), v.status) for v in visits],
-        columns=list(SESSION_COLUMNS),
-    )
-    return participants, sessions
-
-
-def _trial_inputs(
-    session: Session, study: Study, by_id: dict[int | None, Condition], sessions: pd.DataFrame
-) -> tuple[pd.DataFrame, pd.DataFrame]:
-    # Core rows of the needed columns on the session's connection, not ORM entities: building
-    # 20,000 trial and summary objects cost more than the queries and the metrics together.
-    connection = session.connection()
-    trial_rows = connection.execute(
-        sa.select(*(getattr(Trial, name) for name in _TRIAL_FIELDS))
-        .where(Trial.study_id == study.id)
-        .order_by(col(Trial.session_id), col(Trial.position), col(Trial.id))
-    ).all()
-    columns = list(zip(*trial_rows, strict=True)) if trial_rows else [() for _ in _TRIAL_FIELDS]
-    trials = pd.DataFrame(
-        {
-            name: pd.Series(values, dtype=object)
-            for name, values in zip(_TRIAL_FIELDS, columns, strict=True)
-        }
-    )
-    summaries = connection.execute(
-        sa.select(
-            RobotSummary.trial_id,
-            RobotSummary.collisions,
-            RobotSummary.v_max_mps,
-            RobotSummary.duration_s,
-            RobotSummary.path_length_m,
-            RobotSummary.people,
-            RobotSummary.near_speed_samples_mps,
-            RobotSummary.computed,
-        )
-        .where(RobotSummary.study_id == study.id, RobotSummary.status == SummaryStatus.assigned)
-        .order_by(col(RobotSummary.id))
-    )
-    # effective_figures reads attributes, which Core rows have under the column names.
-    figures = {s.trial_id: effective_figures(s) for s in summaries if s.trial_id}
-    found = [figures.get(trial_id) for trial_id in trials["id"]]
-    conditions = [by_id.get(condition_id) for condition_id in trials["condition_id"]]
-    has_condition = np.array([c is not None for c in conditions], dtype=bool)
-    has_session = trials["session_id"].notna().to_numpy(dtype=bool)
-    kind, status = trials["kind"], trials["status"]
-    completed = (status == TrialStatus.completed).to_numpy(dtype=bool)
-
-    # T^h: per visit and scenario, the latest completed human-alone run with a time (ranked
-    # by whether it has an end, then the end, then the id).
-    runs = trials[
-        (kind == TrialKind.human_baseline).to_numpy(dtype=bool)
-        & completed
-        & has_session
-        & trials["human_time_s"].notna().to_numpy(dtype=bool)
-    ]
-    latest = (
-        runs.assign(
-            _ended=runs["ended_at"].notna(), ended_at=pd.to_datetime(runs["ended_at"], utc=True)
-        )
-        .sort_values(["_ended", "ended_at", "id"], kind="stable")
-        .drop_duplicates(["session_id", "scenario"], keep="last")
-    )
-    keys = zip(latest["session_id"], latest["scenario"], strict=True)
-    human_baseline = dict(zip(keys, latest["human_time_s"], strict=True))
-
-    robot_runs = (
-        (kind == TrialKind.robot_baseline).to_numpy(dtype=bool)
-        & completed
-        & np.array([f is not None for f in found], dtype=bool)
-        & has_condition
-    )
-    picked = np.flatnonzero(robot_runs)
-    baselines = _frame_of_lists(
-        {
-            "condition": [conditions[i].code for i in picked],  # type: ignore[union-attr]
-            "scenario": trials["scenario"].iloc[picked].tolist(),
-            "duration_s": [found[i]["duration_s"] for i in picked],  # type: ignore[index]
-            "path_length_m": [found[i]["path_length_m"] for i in picked],  # type: ignore[index]
-            "valid": [bool(v) for v in trials["valid"].iloc[picked]],
-        },
-        list(tidy.ROBOT_BASELINE_COLUMNS),
-    )
-
-    picked = np.flatnonzero(
-        (kind == TrialKind.condition).to_numpy(dtype=bool) & has_condition & has_session
-    )
-    rows = trials.iloc[picked]
-    session_ids = rows["session_id"].tolist()
-    participant_of = dict(zip(sessions["session_id"], sessions["participant"], strict=True))
-    status_of = dict(zip(sessions["session_id"], sessions["status"], strict=True))
-    figures_of = [found[i] or {} for i in picked]
-
-    def figure(name: str) -> list[Any]:
-        return [f.get(name) for f in figures_of]
-
-    frame = _frame_of_lists(
-        {
-            "trial_id": rows["id"].tolist(),
-            "participant": [participant_of.get(s) for s in session_ids],
-            "session_id": session_ids,
-            "condition": [conditions[i].code for i in picked],  # type: ignore[union-attr]
-            "condition_kind": [conditions[i].kind for i in picked],  # type: ignore[union-attr]
-            "scenario": rows["scenario"].tolist(),
-            "block_index": rows["block_index"].tolist(),
-            "position": rows["position"].tolist(),
-            "kind": rows["kind"].tolist(),
-            "status": rows["status"].tolist(),
-            "human_time_s": rows["human_time_s"].tolist(),
-            "human_baseline_time_s": [
-                human_baseline.get(key) for key in zip(session_ids, rows["scenario"], strict=True)
-            ],
-            "robot_duration_s": figure("duration_s"),
-            "robot_path_length_m": figure("path_length_m"),
-            "collisions": figure("collisions"),
-            "v_max_mps": figure("v_max_mps"),
-            "people": figure("people"),
-            "near_speed_samples_mps": figure("near_speed_samples_mps"),
-            "session_status": [status_of.get(s) for s in session_ids],
-            "_has_summary": [bool(f) for f in figures_of],
-        },
-        [*tidy.TRIAL_INPUT_COLUMNS, "session_status", "_has_summary"],
-    )
-    for column in ("trial_id", "session_id", "block_index", "position", "collisions"):
-        frame[column] = frame[column].astype("Int64")
-    for column in ("human_time_s", "human_baseline_time_s", "robot_duration_s"):
-        frame[column] = frame[column].astype(float)
-    for column in ("robot_path_length_m", "v_max_mps"):
-        frame[column] = frame[column].astype(float)
-    frame["_has_summary"] = frame["_has_summary"].astype(bool)
-    baselines["valid"] = baselines["valid"].astype(bool)
-    for column in ("duration_s", "path_length_m"):
-        baselines[column] = baselines[column].astype(float)
-    return frame, baselines
-
-
-def _frame_of_lists(columns: dict[str, list[Any]], names: list[str]) -> pd.DataFrame:
-    """A frame of Python lists, dtypes inferred per column as for a list of row dicts."""
-    if not any(columns[name] for name in names):
-        return pd.DataFrame([], columns=names)
-    return pd.DataFrame(columns, columns=names)
-
-
-#: The trial columns :func:`_trial_inputs` reads.
-_TRIAL_FIELDS = (
-    "id",
-    "kind",
-    "status",
-    "session_id",
-    "condition_id",
-    "scenario",
-    "block_index",
-    "position",
-    "human_time_s",
-    "ended_at",
-    "valid",
-)
-
-
-def _reasons_that_say_what_to_do(trials: pd.DataFrame) -> pd.DataFrame:
-    """A robot trial without a summary says so, as the metrics API does (robot_metrics.py)."""
-    no_summary = (trials["condition_kind"] == "robot") & ~trials["_has_summary"].astype(bool)
-    for metric in _ROBOT_ONLY_METRICS:
-        missing = no_summary & trials[metric].isna()
-        trials.loc[missing, f"{metric}_missing"] = NO_SUMMARY_REASON
-    return trials.drop(columns="_has_summary")
+    return participants

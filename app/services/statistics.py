@@ -20,10 +20,13 @@ import dataclasses
 from typing import Any, Literal
 
 import pandas as pd
+from pydantic import BaseModel, ConfigDict, Field
 from sqlmodel import Session
 
 from analysis import frames as tidy, quality
-from analysis.report import study_statistics, to_html, to_latex
+from analysis.html_report import to_html
+from analysis.latex import to_latex
+from analysis.statistics import study_statistics
 from app.errors import InvalidInput
 from app.models import ParticipantStatus, SessionStatus, Study
 from app.services.frame_loader import StudyFrames, load_study_frames
@@ -31,6 +34,7 @@ from app.services.frame_loader import StudyFrames, load_study_frames
 __all__ = [
     "MIN_SECONDS_PER_ITEM",
     "StatisticsFormat",
+    "StudyFilters",
     "filter_frames",
     "render_statistics",
     "statistics_of_frames",
@@ -41,6 +45,26 @@ __all__ = [
 MIN_SECONDS_PER_ITEM = 1.0
 
 StatisticsFormat = Literal["json", "html", "latex"]
+
+
+class StudyFilters(BaseModel):
+    """The documented filters, as every route that reads a study's data takes them.
+
+    ``GET /statistics`` and ``GET /metrics`` take the same query parameters with the same
+    defaults, so that the same query string gives the same trials to both.
+    """
+
+    model_config = ConfigDict(frozen=True)
+
+    scenario: str | None = Field(
+        default=None, description="only the condition trials of this scenario"
+    )
+    include_aborted: bool = Field(
+        default=False, description="keep aborted visits and withdrawn participants"
+    )
+    exclude_flagged: bool = Field(
+        default=False, description="leave out straight-lined and too-fast questionnaires"
+    )
 
 
 def filter_frames(
@@ -122,7 +146,7 @@ def filter_frames(
 def statistics_of_frames(
     frames: StudyFrames, *, filters: dict[str, Any] | None = None
 ) -> dict[str, Any]:
-    """:func:`analysis.report.study_statistics` of loaded frames, with the study's facts added."""
+    """:func:`analysis.statistics.study_statistics` of loaded frames, plus the study's facts."""
     result = study_statistics(
         frames.answers,
         frames.responses,
@@ -157,9 +181,9 @@ def study_statistics_for(
     include_aborted: bool = False,
     exclude_flagged: bool = False,
 ) -> dict[str, Any]:
-    """Every statistic of the study (analysis.report), after the filters above.
+    """Every statistic of the study (analysis.statistics), after the filters above.
 
-    Returns the dict of :func:`analysis.report.study_statistics` plus ``study`` (slug),
+    Returns the dict of :func:`analysis.statistics.study_statistics` plus ``study`` (slug),
     ``protocol_sha256`` and ``filters`` (the filters and what they removed).
     """
     frames, account = filter_frames(

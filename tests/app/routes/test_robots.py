@@ -8,8 +8,9 @@ from fastapi.testclient import TestClient
 from sqlmodel import Session, select
 
 from app.events import Event
-from app.models import AuditEvent, TrialStatus, utcnow
+from app.models import AuditEvent, TrialStatus
 from app.services.robot_summaries import RejectedMessage, store_incoming
+from hcbench_wire.clock import utcnow
 from tests import factories
 
 
@@ -156,7 +157,8 @@ def test_trial_and_condition_metrics_over_http(
     client: TestClient, db: Session, viewer_headers: dict[str, str]
 ) -> None:
     study = factories.make_carton_study(db)
-    trial = factories.make_trial(db, study, status=TrialStatus.running)
+    visit = factories.make_visit(db, study)
+    trial = factories.make_trial(db, study, visit=visit, status=TrialStatus.running)
     factories.store_summary(db, collisions=1)
 
     response = client.get(
@@ -171,7 +173,15 @@ def test_trial_and_condition_metrics_over_http(
     assert [row["condition"] for row in per_condition.json()] == ["SNL", "TDP", "CADRL", "MB", "HH"]
     assert client.get(f"/api/studies/{study.slug}/metrics").status_code == 401
     missing = client.get(f"/api/studies/{study.slug}/trials/999/metrics", headers=viewer_headers)
-    assert missing.status_code == 404 and "has no trial 999" in missing.json()["detail"]
+    assert missing.status_code == 404 and "No trial 999" in missing.json()["detail"]
+    # A trial is read only through its own study.
+    other = factories.make_carton_study(db, slug="other-study")
+    foreign = client.get(
+        f"/api/studies/{other.slug}/trials/{trial.id}/metrics", headers=viewer_headers
+    )
+    assert foreign.status_code == 404, foreign.text
+    unknown = client.get(f"/api/studies/nope/trials/{trial.id}/metrics", headers=viewer_headers)
+    assert unknown.status_code == 404 and "nope" in unknown.json()["detail"]
 
 
 def test_wire_schemas_are_public(client: TestClient) -> None:

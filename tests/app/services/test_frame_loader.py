@@ -10,7 +10,7 @@ from sqlmodel import Session
 from analysis import frames as tidy
 from app.models import AnswerCorrection
 from app.services.frame_loader import iter_answer_batches, load_study_frames, study_instrument_set
-from app.services.robot_metrics import NO_SUMMARY_REASON
+from app.services.trial_inputs import NO_SUMMARY_REASON
 from tests import factories
 
 ITEMS = factories.ROSAS_ITEMS

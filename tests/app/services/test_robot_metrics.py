@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 from sqlmodel import Session
 
-from app.errors import NotFound
 from app.models import Study, StudySession, Trial, TrialStatus
-from app.services.robot_metrics import NO_SUMMARY_REASON, study_metrics, trial_metrics
+from app.services.robot_metrics import study_metrics, trial_metrics
+from app.services.trial_inputs import NO_SUMMARY_REASON
 from tests import factories
 
 
@@ -69,7 +69,7 @@ def test_the_six_metrics_of_a_trial_from_its_rows(db: Session, study: Study) -> 
         v_max_mps=0.3,
     )
 
-    result = trial_metrics(db, slug=study.slug, trial_id=trial.id)
+    result = trial_metrics(db, study, trial)
 
     values = {name: metric.value for name, metric in result.metrics.items()}
     assert values["R_extra_r"] == pytest.approx(62.0 / 80.0)  # T^r = (60 + 64) / 2
@@ -97,7 +97,7 @@ def test_missing_inputs_are_reported_with_what_to_do(db: Session, study: Study) 
     visit = factories.make_visit(db, study)
     trial = condition_trial(db, study, visit)  # no summary, no baselines, no T^h
 
-    result = trial_metrics(db, slug=study.slug, trial_id=trial.id)
+    result = trial_metrics(db, study, trial)
 
     for name in ("R_extra_r", "R_dist", "R_succ", "R_haza", "R_dec"):
         assert result.metrics[name].value is None
@@ -119,7 +119,7 @@ def test_a_summary_without_baselines_or_near_people(db: Session, study: Study) -
         people=[{"track_id": "a", "social_time_s": 0.0, "hazard_time_s": 0.0}],
         near_speed_samples_mps=[],
     )
-    metrics = trial_metrics(db, slug=study.slug, trial_id=trial.id).metrics
+    metrics = trial_metrics(db, study, trial).metrics
     assert metrics["R_extra_r"].reason == (
         "no valid robot-alone baseline run for this condition and scenario"
     )
@@ -141,7 +141,7 @@ def test_the_human_human_condition_has_only_the_human_ratio(db: Session, study: 
         status=TrialStatus.completed,
         human_time_s=50.0,
     )
-    result = trial_metrics(db, slug=study.slug, trial_id=trial.id)
+    result = trial_metrics(db, study, trial)
     assert result.metrics["R_extra_h"].value == pytest.approx(0.8)
     for name in ("R_extra_r", "R_dist", "R_succ", "R_haza", "R_dec"):
         assert result.metrics[name].reason == "no robot in this condition"
@@ -150,16 +150,9 @@ def test_the_human_human_condition_has_only_the_human_ratio(db: Session, study: 
 
 def test_baseline_trials_have_no_metrics_of_their_own(db: Session, study: Study) -> None:
     baseline = run_baseline(db, study, 60.0, 12.0)
-    result = trial_metrics(db, slug=study.slug, trial_id=baseline.id)
+    result = trial_metrics(db, study, baseline)
     assert all(m.value is None and "baseline" in m.reason for m in result.metrics.values())
     assert result.summary_id is not None
-
-
-def test_unknown_study_or_trial(db: Session, study: Study) -> None:
-    with pytest.raises(NotFound, match="No study with slug 'nope'"):
-        trial_metrics(db, slug="nope", trial_id=1)
-    with pytest.raises(NotFound, match=f"Study '{study.slug}' has no trial 77"):
-        trial_metrics(db, slug=study.slug, trial_id=77)
 
 
 def test_per_condition_metrics_average_completed_trials(db: Session, study: Study) -> None:
@@ -171,7 +164,7 @@ def test_per_condition_metrics_average_completed_trials(db: Session, study: Stud
     visit = factories.make_visit(db, study)
     factories.make_trial(db, study, visit=visit, status=TrialStatus.aborted)  # not counted
 
-    rows = {row.condition: row for row in study_metrics(db, slug=study.slug)}
+    rows = {row.condition: row for row in study_metrics(db, study)}
 
     assert list(rows) == ["SNL", "TDP", "CADRL", "MB", "HH"]  # the study's order, even empty
     snl = rows["SNL"]
@@ -181,5 +174,5 @@ def test_per_condition_metrics_average_completed_trials(db: Session, study: Stud
     assert rows["MB"].n == 0 and rows["MB"].metrics["R_dec"].reason.startswith("no completed")
     assert rows["HH"].condition_kind == "human"
 
-    by_scenario = study_metrics(db, slug=study.slug, by_scenario=True)
+    by_scenario = study_metrics(db, study, by_scenario=True)
     assert {(r.condition, r.scenario) for r in by_scenario if r.n} == {("SNL", "coinciding")}
