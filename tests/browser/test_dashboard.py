@@ -13,9 +13,10 @@ from typing import Any
 
 import pytest
 
-from app.bus.robot_client import RobotClient
+from hcbench_robot.client import RobotClient
 from tests.browser.conftest import sign_in
 from tests.factories import summary_document
+from tests.support.waiting import wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -62,10 +63,11 @@ def finish_block(api, session_id: int) -> None:  # type: ignore[no-untyped-def]
 
 
 def stream_pose_until_drawn(robot, console, trial_id: int, x: float, y: float) -> float:  # type: ignore[no-untyped-def]
-    """Publish the pose at 20 Hz, as a robot does, until the console's map shows it; in ms."""
+    """Publish the pose at about 20 Hz, as a robot does, until the console's map shows it; in ms."""
     started = time.monotonic()
     expected = [f"{x:.3f}", f"{y:.3f}"]
-    while (elapsed := (time.monotonic() - started) * 1000) < LIVE_TIMEOUT_MS:
+
+    def drawn() -> bool:
         robot.publish_telemetry(
             {
                 "schema": "hcbench.robot-telemetry/1",
@@ -77,14 +79,19 @@ def stream_pose_until_drawn(robot, console, trial_id: int, x: float, y: float) -
                 "people": [{"track_id": "p1", "x": 1.8, "y": 3.0}],
             }
         )
-        drawn = console.evaluate(
+        shown = console.evaluate(
             "() => { const d = document.getElementById('room-map').dataset;"
             " return [d.robotX, d.robotY]; }"
         )
-        if drawn == expected:
-            return elapsed
-        time.sleep(0.05)
-    raise AssertionError(f"the map never drew the robot at ({x}, {y})")
+        return shown == expected
+
+    wait_until(
+        drawn,
+        timeout_s=LIVE_TIMEOUT_MS / 1000,
+        what=f"the map to draw the robot at ({x}, {y})",
+        interval_s=0.05,
+    )
+    return (time.monotonic() - started) * 1000
 
 
 def counter(page, name: str) -> int:  # type: ignore[no-untyped-def]

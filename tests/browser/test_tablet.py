@@ -7,6 +7,7 @@ import time
 import pytest
 
 from tests.browser.conftest import CHROMIUM_ARGS  # noqa: F401  (documents the launch flags)
+from tests.support.waiting import wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -87,11 +88,12 @@ def test_tablet_questionnaire_survives_reload_and_offline(
     assert api.get(f"/api/studies/demo/responses?session_id={session_id}").json() == []
     context.set_offline(False)
 
-    deadline = time.monotonic() + 20
-    responses = []
-    while time.monotonic() < deadline and not responses:
-        responses = api.get(f"/api/studies/demo/responses?session_id={session_id}").json()
-        time.sleep(0.3)
+    responses = wait_until(
+        lambda: api.get(f"/api/studies/demo/responses?session_id={session_id}").json(),
+        timeout_s=20,
+        what="the queued submission to arrive once online",
+        interval_s=0.3,
+    )
     assert len(responses) == 1
     stored = {a["item"]: a["value"] for a in responses[0]["answers"]}
     assert stored == chosen

@@ -16,8 +16,8 @@ from sqlmodel import Session, select
 from app.models import RobotSummary, Trial, TrialStatus
 from app.services.robot_context import trial_command_context
 from tests import factories
-from tests.support.bus import wait_until
 from tests.support.server import server_env
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

@@ -18,6 +18,7 @@ import pytest
 
 from tests.support.bus import loopback_endpoint
 from tests.support.server import hcbench, running_server, server_env, setup_and_read_admin
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -25,13 +26,16 @@ METRICS = ("R_extra_r", "R_extra_h", "R_dist", "R_succ", "R_haza", "R_dec")
 
 
 def wait_for_summary(api: httpx.Client, trial_id: int, timeout_s: float = 60) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for summary in api.get("/api/robot-summaries", params={"robot": "robot-1"}).json():
-            if summary["trial_id"] == trial_id and summary["status"] == "assigned":
-                return summary
-        time.sleep(0.1)
-    raise AssertionError(f"no summary for trial {trial_id} within {timeout_s} s")
+    def assigned() -> dict | None:
+        summaries = api.get("/api/robot-summaries", params={"robot": "robot-1"}).json()
+        return next(
+            (s for s in summaries if s["trial_id"] == trial_id and s["status"] == "assigned"),
+            None,
+        )
+
+    return wait_until(
+        assigned, timeout_s=timeout_s, what=f"the summary of trial {trial_id}", interval_s=0.1
+    )
 
 
 def run_trial(api: httpx.Client, trial: dict) -> None:
@@ -70,10 +74,12 @@ def test_a_whole_visit_with_the_simulated_robot(tmp_path: Path) -> None:
             api = httpx.Client(
                 base_url=server.base_url, headers={"Authorization": f"Bearer {token}"}, timeout=20
             )
-            deadline = time.monotonic() + 30
-            while not any(r["online"] for r in api.get("/api/robots").json()):
-                assert time.monotonic() < deadline, "robot-sim never came online"
-                time.sleep(0.2)
+            wait_until(
+                lambda: any(r["online"] for r in api.get("/api/robots").json()),
+                timeout_s=30,
+                what="robot-sim to come online",
+                interval_s=0.2,
+            )
 
             # The demo study comes with synthetic data: count what this visit adds to it.
             before = {m["condition"]: m["n"] for m in api.get("/api/studies/demo/metrics").json()}

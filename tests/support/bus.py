@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
-from collections.abc import Callable
 from typing import TypeVar
 
 from app.events import Event, LocalEventHub
@@ -16,18 +14,6 @@ T = TypeVar("T")
 def loopback_endpoint() -> str:
     """A Zenoh TCP endpoint on a free loopback port."""
     return f"tcp/{LOOPBACK}:{free_port()}"
-
-
-def wait_until(check: Callable[[], T], *, timeout_s: float = 10.0, what: str = "it") -> T:
-    """Poll ``check`` until it returns something truthy; fail the test after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = check()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"waited {timeout_s} s for {what}")
-        time.sleep(0.02)
 
 
 class EventLog:

@@ -7,13 +7,14 @@ import re
 import socket
 import subprocess
 import sys
-import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
+
+from tests.support.waiting import wait_until
 
 LOOPBACK = "127.0.0.1"
 
@@ -120,14 +121,15 @@ def running_server(
 
 
 def wait_until_healthy(server: RunningServer, timeout_s: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    def healthy() -> bool:
         if server.process.poll() is not None:
             raise AssertionError(f"server exited early:\n{server.log()}")
         try:
-            if httpx.get(f"{server.base_url}/healthz", timeout=1.0).status_code == 200:
-                return
+            return httpx.get(f"{server.base_url}/healthz", timeout=1.0).status_code == 200
         except httpx.TransportError:
-            pass
-        time.sleep(0.1)
-    raise AssertionError(f"server not healthy after {timeout_s}s:\n{server.log()}")
+            return False
+
+    try:
+        wait_until(healthy, timeout_s=timeout_s, what="/healthz", interval_s=0.1)
+    except AssertionError as failed:
+        raise AssertionError(f"{failed}; server log:\n{server.log()}") from None
