@@ -4,6 +4,7 @@ database passes its integrity checks. On SQLite and on PostgreSQL."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Iterator
@@ -29,6 +30,7 @@ from tests.support.load import (
     submit_until_acknowledged,
 )
 from tests.support.server import RunningServer, free_port, server_env, start_server, stop_server
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -153,8 +155,14 @@ def test_kill_9_mid_load_then_restart_loses_and_duplicates_nothing(
     killed_at_acks: list[int] = []
 
     def kill_then_restart() -> None:
-        while len(tally.acknowledged) < KILL_AFTER_ACKS and time.monotonic() < deadline:
-            time.sleep(0.005)
+        # Kill once enough is acknowledged, or at the load's deadline whatever came through.
+        with contextlib.suppress(AssertionError):
+            wait_until(
+                lambda: len(tally.acknowledged) >= KILL_AFTER_ACKS,
+                timeout_s=max(0.0, deadline - time.monotonic()),
+                what=f"{KILL_AFTER_ACKS} acknowledged submissions",
+                interval_s=0.005,
+            )
         first = servers[0]
         first.process.kill()  # SIGKILL: no shutdown, no flush, no goodbye
         first.process.wait(timeout=10)

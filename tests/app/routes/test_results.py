@@ -10,6 +10,7 @@ from sqlmodel import Session
 from analysis.html_report import html_tables
 from app.services.demo import load_demo_study
 from tests import factories
+from tests.support.waiting import wait_until
 from tests.support.web import login_with_form
 
 
@@ -121,7 +122,6 @@ def test_the_view_is_computed_once_per_version_of_the_data(
 def test_the_live_page_gets_the_previous_view_at_once_while_the_new_one_is_computed(
     db: Session, demo, monkeypatch: pytest.MonkeyPatch
 ) -> None:  # type: ignore[no-untyped-def]
-    import time
 
     from app.services import results
     from app.services.results import RESULTS_CACHE, ResultFilters, results_view
@@ -134,10 +134,17 @@ def test_the_live_page_gets_the_previous_view_at_once_while_the_new_one_is_compu
     factories.enrol(db, demo)
     stale = results_view(db, demo, ResultFilters(), allow_stale=True)
     assert stale["stale"] is True and stale["n"] == first["n"]  # the previous numbers, at once
-    deadline = time.monotonic() + 60
-    while (view := results_view(db, demo, ResultFilters(), allow_stale=True))["stale"]:
-        assert time.monotonic() < deadline, "the background refresh never finished"
-        time.sleep(0.1)
+
+    def refreshed() -> dict | None:
+        view = results_view(db, demo, ResultFilters(), allow_stale=True)
+        return None if view["stale"] else view
+
+    view = wait_until(
+        refreshed,
+        timeout_s=60,
+        what="the background refresh",
+        interval_s=0.1,
+    )
     assert view["n"]["participants"] == first["n"]["participants"] + 1
     # API clients that do not allow stale numbers always get the current ones.
     factories.enrol(db, demo)
