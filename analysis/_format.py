@@ -1,7 +1,8 @@
 """Cell formatting shared by the LaTeX tables and the HTML report.
 
 Both render the same statistics document (:func:`analysis.statistics.study_statistics`), so a
-measure is named and a number rounded the same way in both: ``--`` stands for a missing value.
+measure is named, and a number or p-value rounded, the same way in both: ``--`` stands for a
+missing value.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from typing import Any
 
 from analysis.rcm import METRICS
 
-__all__ = ["display_name", "integer", "number"]
+__all__ = ["display_name", "integer", "number", "p_value"]
 
 
 def display_name(name: Any) -> str:
@@ -64,6 +65,32 @@ def number(value: Any, digits: int = 3) -> str:
     if value is None:
         return "--"
     return f"{float(value):.{digits}f}"
+
+
+def p_value(value: Any, *, below: str) -> str:
+    """A p-value with three decimals, ``below`` under 0.001, or ``--`` for None.
+
+    Parameters
+    ----------
+    value : float or None
+        The p-value (None where the statistics document has no value).
+    below : str
+        What the output writes for p < 0.001 in its own markup, e.g. ``"< 0.001"``.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> p_value(0.0312, below="< 0.001"), p_value(0.0004, below="< 0.001")
+    ('0.031', '< 0.001')
+    >>> p_value(None, below="< 0.001")
+    '--'
+    """
+    if value is None:
+        return "--"
+    return below if value < 0.001 else number(value)
 
 
 def integer(value: Any) -> str:

@@ -16,7 +16,7 @@ from typing import Any
 import pandas as pd
 import plotly.graph_objects as go
 
-from analysis._format import display_name, integer, number
+from analysis._format import display_name, integer, number, p_value
 from analysis.figures import study_figures
 from analysis.statistics import STATISTICS_SCHEMA
 
@@ -458,9 +458,7 @@ def _html_quality(s: Mapping[str, Any]) -> str:
 
 
 def _p(value: Any) -> str:
-    if value is None:
-        return "--"
-    return "< 0.001" if value < 0.001 else f"{value:.3f}"
+    return p_value(value, below="< 0.001")
 
 
 def _text(value: Any) -> str:

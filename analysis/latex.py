@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from analysis._format import display_name, integer, number
+from analysis._format import display_name, integer, number, p_value
 from analysis.statistics import STATISTICS_SCHEMA
 
 __all__ = ["to_latex"]
@@ -198,9 +198,7 @@ def _latex_escape(text: str) -> str:
 
 
 def _latex_p(p: float | None) -> str:
-    if p is None:
-        return "--"
-    return "$<$0.001" if p < 0.001 else number(p)
+    return p_value(p, below="$<$0.001")
 
 
 def _n_phrase(table_2: list[dict[str, Any]]) -> str:

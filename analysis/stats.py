@@ -130,11 +130,14 @@ def aggregate_repeats(
 
 
 def _complete_wides(
-    data: pd.DataFrame, dvs: list[str], within: str, subject: str
-) -> dict[str, pd.DataFrame]:
-    """Per dv, the subjects × levels table: repeated rows averaged (as
-    :func:`aggregate_repeats`), levels without data left out, subjects with a missing level
-    dropped (complete cases). Built with bincount, once per call for all dvs."""
+    data: pd.DataFrame, dvs: Sequence[str] | str, within: str, subject: str
+) -> list[tuple[str, pd.DataFrame]]:
+    """Each dv, in the order given, with its subjects × levels table, once the columns are
+    checked: repeated rows averaged (as :func:`aggregate_repeats`), levels without data left
+    out, subjects with a missing level dropped (complete cases). Built with bincount, once per
+    call for all dvs; the input of the repeated-measures tables."""
+    dvs = _dv_list(dvs)
+    require_columns(data, [subject, within, *dvs], name="data")
     frame = data.loc[data[subject].notna() & data[within].notna()]
     subject_codes, subjects = pd.factorize(frame[subject], sort=True)
     levels_of = frame[within]
@@ -160,7 +163,7 @@ def _complete_wides(
             index=pd.Index(subjects[complete], name=subject),
             columns=pd.Index(list(levels[observed]), name=within),
         )
-    return wides
+    return [(dv, wides[dv]) for dv in dvs]
 
 
 def _rm_problem(wide: pd.DataFrame) -> str | None:
@@ -373,12 +376,8 @@ def rm_anova_table(
        metric        F  df1  df2       p     np2  n_subjects
     0  warmth  40.3846    2    6  0.0003  0.9309           4
     """
-    dvs = _dv_list(dvs)
-    require_columns(data, [subject, within, *dvs], name="data")
     rows = []
-    wides = _complete_wides(data, dvs, within, subject)
-    for dv in dvs:
-        wide = wides[dv]
+    for dv, wide in _complete_wides(data, dvs, within, subject):
         row: dict[str, Any] = {
             "metric": dv,
             "F": np.nan,
@@ -557,12 +556,8 @@ def friedman_table(
            metric      Q  df      p      W  n_subjects
     0  discomfort  4.667   2  0.097  0.778           3
     """
-    dvs = _dv_list(dvs)
-    require_columns(data, [subject, within, *dvs], name="data")
     rows = []
-    wides = _complete_wides(data, dvs, within, subject)
-    for dv in dvs:
-        wide = wides[dv]
+    for dv, wide in _complete_wides(data, dvs, within, subject):
         row: dict[str, Any] = {
             "metric": dv,
             "Q": np.nan,
@@ -684,8 +679,6 @@ def posthoc_table(
     1  SNL  CADRL      8.660   0.01  4
     2  TDP  CADRL      7.833   0.01  4
     """
-    dvs = _dv_list(dvs)
-    require_columns(data, [subject, within, *dvs], name="data")
     columns = [
         "metric",
         "A",
@@ -700,9 +693,7 @@ def posthoc_table(
         "note",
     ]
     frames = []
-    wides = _complete_wides(data, dvs, within, subject)
-    for dv in dvs:
-        wide = wides[dv]
+    for dv, wide in _complete_wides(data, dvs, within, subject):
         if _rm_problem(wide) is not None:
             continue
         out = _paired_t_pairs(wide, padjust) if parametric else _wilcoxon_pairs(wide, padjust)

@@ -380,7 +380,12 @@ def _block_trials(session: Session, block: SessionBlock) -> list[Trial]:
     return list(session.exec(select(Trial).where(Trial.block_id == block.id)))
 
 
-def _complete_session_if_done(session: Session, study: Study, visit: StudySession) -> None:
+def _complete_visit_if_blocks_done(session: Session, study: Study, block: SessionBlock) -> None:
+    """Complete the block's visit (and its participant) once every block of it is completed."""
+    visit = session.get(StudySession, block.session_id)
+    assert visit is not None
+    # The visit's blocks are read back from the database: the changed block must be in it.
+    session.flush()
     blocks = session_blocks(session, visit)
     if blocks and all(b.status == BlockStatus.completed for b in blocks):
         visit.status = SessionStatus.completed
@@ -452,10 +457,7 @@ def stop_trial(session: Session, *, study: Study, trial: Trial, actor: User | No
                 study_id=study.id,
                 after={"status": block.status},
             )
-            visit = session.get(StudySession, block.session_id)
-            assert visit is not None
-            session.flush()
-            _complete_session_if_done(session, study, visit)
+            _complete_visit_if_blocks_done(session, study, block)
     session.commit()
     return trial
 
@@ -583,24 +585,15 @@ def override_block(
             f"Block {block.block_index + 1} is {block.status}; only a block waiting for its "
             "questionnaire can be overridden."
         )
-    block.status = BlockStatus.completed
-    block.completed_at = utcnow()
     block.override_reason = reason
-    session.add(block)
-    record_event(
+    _complete_awaiting_block(
         session,
-        actor=actor,
+        study=study,
+        block=block,
         action="block.override",
-        entity_type="block",
-        entity_id=block.id,
-        study_id=study.id,
-        before={"status": BlockStatus.awaiting_questionnaire},
-        after={"status": block.status, "reason": reason},
+        audit_after_extra={"reason": reason},
+        actor=actor,
     )
-    visit = session.get(StudySession, block.session_id)
-    assert visit is not None
-    session.flush()
-    _complete_session_if_done(session, study, visit)
     session.commit()
     return block
 
@@ -616,24 +609,41 @@ def record_questionnaire_submitted(
         raise Conflict(
             f"Block {block.block_index + 1} is {block.status}: its questionnaire is not due."
         )
+    _complete_awaiting_block(
+        session,
+        study=study,
+        block=block,
+        action="block.questionnaire_submitted",
+        audit_after_extra={},
+        actor=actor,
+    )
+    return block
+
+
+def _complete_awaiting_block(
+    session: Session,
+    *,
+    study: Study,
+    block: SessionBlock,
+    action: str,
+    audit_after_extra: dict[str, Any],
+    actor: User | str | None,
+) -> None:
+    """Complete a block that waited for its questionnaire, then its visit if all blocks are done."""
     block.status = BlockStatus.completed
     block.completed_at = utcnow()
     session.add(block)
     record_event(
         session,
         actor=actor,
-        action="block.questionnaire_submitted",
+        action=action,
         entity_type="block",
         entity_id=block.id,
         study_id=study.id,
         before={"status": BlockStatus.awaiting_questionnaire},
-        after={"status": block.status},
+        after={"status": block.status, **audit_after_extra},
     )
-    visit = session.get(StudySession, block.session_id)
-    assert visit is not None
-    session.flush()
-    _complete_session_if_done(session, study, visit)
-    return block
+    _complete_visit_if_blocks_done(session, study, block)
 
 
 # --- robot-alone baselines -------------------------------------------------------------------

@@ -186,14 +186,22 @@ def study_statistics_for(
     Returns the dict of :func:`analysis.statistics.study_statistics` plus ``study`` (slug),
     ``protocol_sha256`` and ``filters`` (the filters and what they removed).
     """
-    frames, account = filter_frames(
-        load_study_frames(session, study),
+    result, _ = _filtered_statistics(
+        session,
+        study,
         scenario=scenario,
         include_aborted=include_aborted,
         exclude_flagged=exclude_flagged,
     )
-    result = statistics_of_frames(frames, filters=account)
-    return {"study": study.slug, **result}
+    return result
+
+
+def _filtered_statistics(
+    session: Session, study: Study, **filters: Any
+) -> tuple[dict[str, Any], StudyFrames]:
+    """The statistics of the filtered frames, and those frames (the report draws their trials)."""
+    frames, account = filter_frames(load_study_frames(session, study), **filters)
+    return {"study": study.slug, **statistics_of_frames(frames, filters=account)}, frames
 
 
 def render_statistics(
@@ -222,11 +230,11 @@ def study_report(
     exclude_flagged: bool = False,
 ) -> str:
     """The study's statistics as LaTeX (Tables I-III) or the HTML report with its figures."""
-    frames, account = filter_frames(
-        load_study_frames(session, study),
+    result, frames = _filtered_statistics(
+        session,
+        study,
         scenario=scenario,
         include_aborted=include_aborted,
         exclude_flagged=exclude_flagged,
     )
-    result = {"study": study.slug, **statistics_of_frames(frames, filters=account)}
     return render_statistics(result, fmt, title=study.name, trials=frames.trials)
