@@ -28,7 +28,9 @@ class RobotClient:
     """One robot on the bus: publish summaries (waiting for the ack) and telemetry, receive
     control commands, and ask which trial to run.
 
-    Use it as a context manager: Zenoh sessions must be closed.
+    While open it holds the robot's liveliness token (``{prefix}/robot/{robot_id}/alive``), so
+    the server shows the robot online between runs without any telemetry. Use it as a context
+    manager: Zenoh sessions must be closed (closing withdraws the token at once).
     """
 
     def __init__(
@@ -63,6 +65,10 @@ class RobotClient:
         self.session = session
         self._entities.append(
             session.declare_subscriber(self.keys.key(self.robot_id, "ack"), self._on_ack)
+        )
+        # "Connected" for the server: the token lives exactly as long as this session.
+        self._entities.append(
+            session.liveliness().declare_token(self.keys.key(self.robot_id, "alive"))
         )
         self._summary_publisher = session.declare_publisher(
             self.keys.key(self.robot_id, "summary"),

@@ -1,4 +1,10 @@
-"""Key expressions of the wire contract: `{prefix}/robot/{robot_id}/{channel}`."""
+"""Key expressions of the wire contract: `{prefix}/robot/{robot_id}/{channel}`.
+
+Every channel is a publication or a query except ``alive``: a Zenoh *liveliness token* the robot
+declares for as long as its session is open. It carries no payload; the server watches it to
+know which robots are connected, idle or not (a robot's token goes away when its session
+closes, or when Zenoh's lease on a crashed robot's session runs out).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,7 @@ from typing import Literal
 ROBOT_ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 _ROBOT_ID = re.compile(ROBOT_ID_PATTERN)
 
-Channel = Literal["summary", "telemetry", "control", "assignment", "ack"]
+Channel = Literal["summary", "telemetry", "control", "assignment", "ack", "alive"]
 
 
 def is_robot_id(value: str) -> bool:

@@ -1,8 +1,8 @@
 """The robot bridge as the app runs it: started and stopped in the lifespan.
 
 It opens the Zenoh session (retrying until it opens), declares the summary and telemetry
-subscribers and the assignment queryable, runs the writer thread, and offers the robot
-command sink and the /healthz probe.
+subscribers, the subscriber to robots' liveliness tokens and the assignment queryable, runs
+the writer thread, and offers the robot command sink and the /healthz probe.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from app.bus.subscriber import (
     AssignmentResponder,
     BusCounters,
     ByteBudget,
+    LivelinessWatch,
     LoadShedder,
     LoopHandoff,
     Presence,
@@ -96,6 +97,9 @@ class RobotBridge:
         self.assignments = AssignmentResponder(
             engine=engine, keys=self.keys, presence=self.presence, counters=self.counters
         )
+        self.liveliness = LivelinessWatch(
+            keys=self.keys, presence=self.presence, counters=self.counters
+        )
         self.commands = ZenohRobotCommands(self.connection, self.keys, self.counters)
         self.event_relay = (
             ZenohEventRelay(self.connection, events, settings.zenoh_prefix)
@@ -110,6 +114,10 @@ class RobotBridge:
             session.declare_subscriber(self.keys.every("summary"), self.ingest.on_sample),
             session.declare_subscriber(self.keys.every("telemetry"), self.telemetry.on_sample),
             session.declare_queryable(self.keys.every("assignment"), self.assignments.on_query),
+            # history: the robots already connected when the server (re)starts count at once.
+            session.liveliness().declare_subscriber(
+                self.keys.every("alive"), self.liveliness.on_sample, history=True
+            ),
         ]
         if self.event_relay is not None:
             self._declared.append(self.event_relay.declare(session))
@@ -126,6 +134,21 @@ class RobotBridge:
         for outcome in outcomes:
             if outcome.outcome == "duplicate":
                 continue
+            if outcome.ended_trial:
+                # A robot-alone baseline run ends with its summary: its page shows it done.
+                events.append(
+                    Event(
+                        type="trial.completed",
+                        study=outcome.study,
+                        session_id=outcome.session_id,
+                        data={
+                            "trial_id": outcome.trial_id,
+                            "status": "completed",
+                            "robot_id": outcome.robot_id,
+                            "ended_by": "summary",
+                        },
+                    )
+                )
             kind = "robot.summary" if outcome.outcome == "stored" else "robot.dead_letter"
             events.append(
                 Event(

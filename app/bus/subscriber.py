@@ -7,7 +7,9 @@ Zenoh calls the callbacks here on its own threads; each one returns within micro
   sends the acks and hands the live events to the event loop;
 * telemetry: :class:`TelemetryRelay` validates the (small, size-capped) message, thins it per
   robot and hands the event to the loop through :class:`LoopHandoff`;
-* assignment queries: :class:`AssignmentResponder` answers from a small thread pool.
+* assignment queries: :class:`AssignmentResponder` answers from a small thread pool;
+* liveliness tokens: :class:`LivelinessWatch` notes which robots are connected in
+  :class:`Presence`, which the writer thread writes to the registry.
 
 Nothing here raises into Zenoh, and the event loop never waits for Zenoh or the database.
 """
@@ -39,7 +41,15 @@ from app.services.robot_summaries import (
     SummaryOutcome,
     store_incoming,
 )
-from app.services.robots import RunningTrial, assignment_for, record_presence, running_trials
+from app.services.robots import (
+    CONNECTED,
+    RunningTrial,
+    assignment_for,
+    expected_robots,
+    record_disconnections,
+    record_presence,
+    running_trials,
+)
 from hcbench_wire.clock import utcnow
 from hcbench_wire.keys import RobotKeys, is_robot_id
 from hcbench_wire.schemas import (
@@ -81,6 +91,9 @@ class BusCounters:
     telemetry_rejected: int = 0
     telemetry_shed: int = 0
     assignment_queries: int = 0
+    liveliness_changes: int = 0
+    liveliness_ignored: int = 0
+    """Liveliness tokens whose key is not `{prefix}/robot/{robot_id}/alive` with a valid id."""
     commands_sent: int = 0
     commands_undelivered: int = 0
 
@@ -201,17 +214,30 @@ class LoopHandoff:
 
 
 class Presence:
-    """When each robot was last heard from, kept in memory and written to the registry.
+    """Which robots are connected and when each was last heard from, kept in memory and
+    written to the registry.
 
-    Bus threads call :meth:`seen`; the writer thread calls :meth:`flush` about once a second,
-    which also refreshes which trial each robot runs (for the study of its live events) and
-    reports robots that came online or went offline.
+    Bus threads call :meth:`seen` (a valid message) and :meth:`connection` (a robot's
+    liveliness token appeared or went away); both only update dicts under a lock. The writer
+    thread calls :meth:`flush` about once a second, which writes the sightings and
+    disconnections to the registry, confirms there every robot still connected (so the
+    registry, read by any instance, shows an idle robot online however long it stays silent),
+    refreshes which trial each robot runs and reports robots that came online or went offline.
     """
 
     def __init__(self, offline_after_s: float) -> None:
         self.offline_after = timedelta(seconds=offline_after_s)
+        # A connected robot's registry row is brought up to date this often: well within
+        # offline_after, so that it never looks silent between two flushes.
+        self.confirm_every = self.offline_after / 4
         self._pending: dict[str, tuple[datetime, str]] = {}
         self._last_seen: dict[str, datetime] = {}
+        self._written: dict[str, datetime] = {}
+        self._connected: set[str] = set()
+        self._gone: set[str] = set()
+        """Disconnections not yet written to the registry."""
+        self._disconnected: set[str] = set()
+        """Robots whose token went away and that sent nothing since."""
         self._online: set[str] = set()
         self._running: dict[str, RunningTrial] = {}
         self._lock = threading.Lock()
@@ -220,36 +246,95 @@ class Presence:
         with self._lock:
             self._pending[robot_id] = (at, channel)
             self._last_seen[robot_id] = at
+            self._disconnected.discard(robot_id)
+            self._gone.discard(robot_id)
+
+    def connection(self, robot_id: str, *, alive: bool, at: datetime) -> None:
+        """A robot's liveliness token appeared (``alive``) or went away."""
+        with self._lock:
+            if alive:
+                self._connected.add(robot_id)
+                self._pending[robot_id] = (at, CONNECTED)
+                self._last_seen[robot_id] = at
+                self._disconnected.discard(robot_id)
+                self._gone.discard(robot_id)
+            else:
+                self._connected.discard(robot_id)
+                self._disconnected.add(robot_id)
+                self._gone.add(robot_id)
 
     def trial_of(self, robot_id: str) -> RunningTrial | None:
         return self._running.get(robot_id)
 
     def flush(self, session: Session, now: datetime) -> list[Event]:
         """Write the pending sightings; return robot.status events for changed robots."""
+        never = now - 2 * self.offline_after
         with self._lock:
             pending, self._pending = self._pending, {}
-            last_seen = dict(self._last_seen)
+            gone, self._gone = self._gone, set()
+            for robot_id in self._connected - pending.keys():
+                if now - self._written.get(robot_id, never) >= self.confirm_every:
+                    pending[robot_id] = (now, CONNECTED)
+                    self._last_seen[robot_id] = now
         record_presence(session, pending)
+        record_disconnections(session, gone)
+        with self._lock:
+            for robot_id, (at, _channel) in pending.items():
+                self._written[robot_id] = max(at, self._written.get(robot_id, at))
+            last_seen = dict(self._last_seen)
+            connected, disconnected = set(self._connected), set(self._disconnected)
         self._running = running_trials(session)
-        online = {robot for robot, at in last_seen.items() if now - at <= self.offline_after}
-        events = []
-        for robot_id in sorted(online ^ self._online):
-            current = self._running.get(robot_id)
-            events.append(
-                Event(
-                    type="robot.status",
-                    study=current.study if current else "",
-                    session_id=current.session_id if current else None,
-                    data={
-                        "robot_id": robot_id,
-                        "online": robot_id in online,
-                        "last_seen_at": last_seen[robot_id].isoformat(),
-                        "current_trial": current.to_dict() if current else None,
-                    },
-                )
-            )
+        heard = {robot for robot, at in last_seen.items() if now - at <= self.offline_after}
+        online = connected | (heard - disconnected)
+        changed = sorted(online ^ self._online)
         self._online = online
+        if not changed:
+            return []
+        expected = expected_robots(session)
+        events = []
+        for robot_id in changed:
+            current = self._running.get(robot_id)
+            data = {
+                "robot_id": robot_id,
+                "online": robot_id in online,
+                "connected": robot_id in connected,
+                "last_seen_at": last_seen[robot_id].isoformat() if robot_id in last_seen else None,
+                "current_trial": current.to_dict() if current else None,
+            }
+            # An idle robot's news goes to every study expecting it (their consoles show it).
+            if current is not None:
+                places = [(current.study, current.session_id)]
+            else:
+                places = [(slug, None) for slug in expected.get(robot_id, [])] or [("", None)]
+            events.extend(
+                Event(type="robot.status", study=slug, session_id=session_id, data=data)
+                for slug, session_id in places
+            )
         return events
+
+
+class LivelinessWatch:
+    """The Zenoh callback for robots' liveliness tokens (`{prefix}/robot/{robot_id}/alive`):
+    note that the robot connected (PUT) or went away (DELETE), return.
+
+    A token whose key is not a robot's (a bad robot id, another channel) is counted and
+    ignored; nothing is raised into Zenoh's thread.
+    """
+
+    def __init__(self, *, keys: RobotKeys, presence: Presence, counters: BusCounters) -> None:
+        self._keys, self._presence, self._counters = keys, presence, counters
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            parsed = self._keys.parse(str(sample.key_expr))
+            if parsed is None or parsed.channel != "alive" or not is_robot_id(parsed.robot_id):
+                self._counters.liveliness_ignored += 1
+                return
+            self._counters.liveliness_changes += 1
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self._presence.connection(parsed.robot_id, alive=alive, at=utcnow())
+        except Exception:  # never raise into Zenoh's thread
+            logger.exception("could not note a robot's liveliness token")
 
 
 class SummaryIngest:

@@ -3,7 +3,8 @@
 A batch from the bus is stored in one transaction: new summaries (raw text and parsed fields
 together), and dead letters for the messages that failed validation. A summary is *assigned*
 to its trial when the trial is known and can take it, and otherwise kept *unassigned* with the
-reason, for the experimenter to attach or discard.
+reason, for the experimenter to attach or discard. A robot-alone baseline run ends when its
+summary arrives: the robot has done its task, and nobody else's time is measured.
 """
 
 from __future__ import annotations
@@ -93,6 +94,8 @@ class SummaryOutcome:
     reason: str | None = None
     disagreements: int = 0
     channel: str = "summary"
+    ended_trial: bool = False
+    """The summary ended its running robot-alone baseline run."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -415,8 +418,10 @@ def store_incoming(
         stored.append((row, trial))
     session.flush()
     for row, trial in stored:
+        ended = False
         if trial is not None and trial.id is not None:
             placement.taken[trial.id] = row.id or -1
+            ended = _end_baseline_run(session, trial, row)
         outcomes.append(
             SummaryOutcome(
                 robot_id=row.robot_id,
@@ -429,6 +434,7 @@ def store_incoming(
                 session_id=trial.session_id if trial else None,
                 reason=row.status_reason,
                 disagreements=len(row.disagreements),
+                ended_trial=ended,
             )
         )
     # A copy resent within this batch points at the row its first copy just became.
@@ -441,6 +447,35 @@ def store_incoming(
     outcomes.extend(duplicates)
     session.commit()
     return outcomes
+
+
+def _end_baseline_run(session: Session, trial: Trial, summary: RobotSummary) -> bool:
+    """End a running robot-alone baseline run now that its summary is here; True if it ended.
+
+    T^r and D^r come from the summary, so the run is over when it arrives; waiting for the
+    experimenter's Stop would only hold the robot up. Visit trials keep running until Stop:
+    the participant's time T^h_r is the start-stop interval.
+    """
+    if trial.kind != TrialKind.robot_baseline or trial.status != TrialStatus.running:
+        return False
+    before = {"status": trial.status, "ended_at": None}
+    trial.status, trial.ended_at = TrialStatus.completed, summary.received_at
+    session.add(trial)
+    record_event(
+        session,
+        actor=f"robot:{summary.robot_id}",
+        action="trial.stop",
+        entity_type="trial",
+        entity_id=trial.id,
+        study_id=trial.study_id,
+        before=before,
+        after={
+            "status": trial.status,
+            "ended_at": trial.ended_at.isoformat(),
+            "ended_by": f"robot summary #{summary.id}",
+        },
+    )
+    return True
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,7 +1,14 @@
-"""The robot registry: who was heard from when, who is online, which trial each one runs."""
+"""The robot registry: who was heard from when, who is online, which trial each one runs.
+
+Online means connected: a robot is online while its liveliness token exists (the bus confirms
+it in the registry every few seconds, see :class:`app.bus.subscriber.Presence`) or while it was
+heard from within ``offline_after_s`` (robots that declare no token), and offline at once when
+its token goes away.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
@@ -62,8 +69,18 @@ def running_trials(session: Session, robot_ids: set[str] | None = None) -> dict[
     return found
 
 
+CONNECTED = "alive"
+"""``last_channel`` when the robot's liveliness token is what the server last confirmed."""
+DISCONNECTED = "disconnected"
+"""``last_channel`` once the robot's liveliness token went away: offline, however recent."""
+
+
 def record_presence(session: Session, seen: dict[str, tuple[datetime, str]]) -> None:
-    """Note when each robot was last heard from (robot id -> (when, channel)); commits."""
+    """Note when each robot was last heard from (robot id -> (when, channel)); commits.
+
+    The channel is the key's (``summary``, ``telemetry``, ``assignment``) or :data:`CONNECTED`
+    for a liveliness token that appeared or still exists.
+    """
     if not seen:
         return
     query = select(Robot).where(col(Robot.robot_id).in_(seen))
@@ -80,7 +97,21 @@ def record_presence(session: Session, seen: dict[str, tuple[datetime, str]]) -> 
     session.commit()
 
 
-def _expected_robots(session: Session) -> dict[str, list[str]]:
+def record_disconnections(session: Session, robot_ids: Iterable[str]) -> None:
+    """Note that these robots' liveliness tokens went away (they are offline now); commits.
+
+    The time they were last heard from is kept; a message or a new token brings them back.
+    """
+    gone = set(robot_ids)
+    if not gone:
+        return
+    for robot in session.exec(select(Robot).where(col(Robot.robot_id).in_(gone))):
+        robot.last_channel = DISCONNECTED
+        session.add(robot)
+    session.commit()
+
+
+def expected_robots(session: Session) -> dict[str, list[str]]:
     """robot id -> slugs of the studies whose protocol names it."""
     expected: dict[str, list[str]] = {}
     for slug, protocol in session.exec(select(Study.slug, Study.protocol).order_by(Study.slug)):
@@ -91,9 +122,13 @@ def _expected_robots(session: Session) -> dict[str, list[str]]:
 
 
 def list_robots(session: Session, *, now: datetime, offline_after_s: float) -> list[RobotPublic]:
-    """Every robot heard from or named by a study protocol, with its state now."""
+    """Every robot heard from or named by a study protocol, with its state now.
+
+    Online: heard from, or its liveliness token confirmed, within ``offline_after_s``, and its
+    token has not gone away since.
+    """
     heard = {robot.robot_id: robot for robot in session.exec(select(Robot))}
-    expected = _expected_robots(session)
+    expected = expected_robots(session)
     running = running_trials(session)
     cutoff = now - timedelta(seconds=offline_after_s)
     robots = []
@@ -103,7 +138,9 @@ def list_robots(session: Session, *, now: datetime, offline_after_s: float) -> l
         robots.append(
             RobotPublic(
                 robot_id=robot_id,
-                online=robot is not None and robot.last_seen_at >= cutoff,
+                online=robot is not None
+                and robot.last_seen_at >= cutoff
+                and robot.last_channel != DISCONNECTED,
                 last_seen_at=robot.last_seen_at if robot else None,
                 last_channel=robot.last_channel if robot else None,
                 current_trial=current.to_dict() if current else None,

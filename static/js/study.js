@@ -27,6 +27,25 @@
     });
   }
 
+  // Starting a run while its robot is offline needs a yes: the start command will not reach it.
+  // (With the bus switched off, HCBENCH_ZENOH_ENABLED=false, no robot ever connects: no question.)
+  async function startRun(trialId, robotId) {
+    if (robotId) {
+      let online = true;  // status unknown (a request failed): start as asked
+      try {
+        const health = await (await fetch("/healthz", { headers: { Accept: "application/json" } })).json();
+        if ((health.bus || {}).state !== "disabled") {
+          const robot = (await api("GET", "/api/robots")).find((r) => r.robot_id === robotId);
+          online = Boolean(robot && robot.online);
+        }
+      } catch (_error) { /* keep online = true */ }
+      if (!online && !confirm(`${robotId} is offline. If you start now, the run is marked running `
+          + `from now, but the start command cannot reach ${robotId}: it picks the run up from `
+          + "its assignment when it connects. Start anyway?")) return;
+    }
+    act(api("POST", `${base}/trials/${trialId}/start`));
+  }
+
   document.addEventListener("click", (event) => {
     const target = event.target.closest("button");
     if (!target) return;
@@ -42,7 +61,7 @@
       const [condition, scenario] = d.baseline.split("|");
       act(api("POST", `${base}/robot-baselines`, { condition, scenario }));
     } else if (d.trialStart) {
-      act(api("POST", `${base}/trials/${d.trialStart}/start`));
+      startRun(d.trialStart, d.robot);
     } else if (d.trialStop) {
       act(api("POST", `${base}/trials/${d.trialStop}/stop`));
     } else if (d.invalidate) {
