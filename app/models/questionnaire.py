@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import uuid
 from datetime import datetime
-from typing import Any
+from typing import Any, Literal
 
 import sqlalchemy as sa
 from pydantic import BaseModel, ConfigDict, Field as PydanticField
@@ -31,6 +31,10 @@ class TabletDevice(SQLModel, table=True):
     paired_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
     unpaired_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
     last_seen_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
+    # What the tablet said it keeps and has not delivered (HeldItem dicts, never the answers
+    # themselves): the console of each visit named shows it until the answers arrive.
+    held: list[dict[str, Any]] | None = Field(default=None, sa_type=sa.JSON)
+    held_reported_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
 
 
 class QuestionnaireDraft(SQLModel, table=True):
@@ -205,6 +209,48 @@ class PairingPublic(BaseModel):
     expires_at: datetime
     url: str
     qr_svg: str
+    address_warning: str | None = PydanticField(
+        default=None, description="why a tablet cannot open this address, and what to do"
+    )
+
+
+class HeldItem(BaseModel):
+    """One questionnaire a tablet keeps without having delivered it (no answers, only counts)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: Literal["submission", "draft"] = PydanticField(
+        description="submission: Submit was tapped; draft: answers in progress not saved"
+    )
+    session_id: int = PydanticField(ge=1, le=MAX_ROW_ID)
+    block_id: int = PydanticField(ge=1, le=MAX_ROW_ID)
+    instrument: str = PydanticField(min_length=1, max_length=64, examples=["rosas"])
+    client_id: str = PydanticField(description="the questionnaire's client id (from the state)")
+    answered: int = PydanticField(ge=0, le=500)
+    total: int = PydanticField(ge=0, le=500)
+
+
+class HeldReport(BaseModel):
+    """Everything the tablet keeps undelivered now; an empty list says it holds nothing."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    items: list[HeldItem] = PydanticField(default_factory=list, max_length=50)
+
+
+class HeldAnswersPublic(BaseModel):
+    """Answers of this visit kept on a tablet and not delivered, as the console shows them."""
+
+    kind: Literal["submission", "draft"]
+    block_id: int
+    block_number: int
+    instrument: str
+    answered: int
+    total: int
+    holder: Literal["unpaired", "other_visit", "this_visit"]
+    holder_session_id: int
+    reported_at: datetime
+    text: str
 
 
 class TabletStatus(BaseModel):
@@ -215,4 +261,10 @@ class TabletStatus(BaseModel):
     pending_code_expires_at: datetime | None
     progress: dict[str, Any] | None = PydanticField(
         default=None, description="answered / total of the questionnaire being answered"
+    )
+    summary: str = PydanticField(
+        default="", description="what the tablet shows now, in one line for the console"
+    )
+    held: list[HeldAnswersPublic] = PydanticField(
+        default_factory=list, description="answers of this visit kept on a tablet, undelivered"
     )

@@ -1,14 +1,17 @@
 """The participant's tablet: pairing, its state (live), drafts and submissions.
 
-Only a paired device token (cookie) opens these routes, and only for its own visit.
+Only a paired device token (cookie) opens these routes, and only for its own visit; the one
+exception is PUT /held, where an unpaired device may still say what it keeps undelivered.
 """
 
 from __future__ import annotations
 
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
+from starlette.concurrency import run_in_threadpool
 
 from app import flows
 from app.db import session_scope
@@ -18,6 +21,7 @@ from app.deps import (
     EngineDep,
     EventHubDep,
     EventsDep,
+    ReportingTabletDep,
     RowId,
     SessionDep,
     SettingsDep,
@@ -27,14 +31,15 @@ from app.deps import (
 )
 from app.errors import ERROR_RESPONSES
 from app.events import Event
-from app.models.questionnaire import DraftSave, PairRequest, ResponseAck, ResponseSubmit
-from app.routes import sse
-from app.services import (
-    questionnaires as questionnaire_service,
-    sessions as session_service,
-    studies as study_service,
-    tablets as tablet_service,
+from app.models.questionnaire import (
+    DraftSave,
+    HeldReport,
+    PairRequest,
+    ResponseAck,
+    ResponseSubmit,
 )
+from app.routes import sse
+from app.services import questionnaires as questionnaire_service, tablets as tablet_service
 from app.templating import render
 
 router = APIRouter(prefix="/api/tablet", tags=["tablet"], responses=ERROR_RESPONSES)
@@ -42,8 +47,13 @@ pages = APIRouter(tags=["pages"], include_in_schema=False)
 
 
 @pages.get("/tablet")
-def tablet_page(request: Request, code: str = "") -> Response:
-    return render(request, "tablet.html", {"code": tablet_service.normalize_code(code)})
+def tablet_page(request: Request, db: SessionDep, code: str = "") -> Response:
+    # Said in the page, so that an unpaired tablet shows the pairing form without first
+    # making a request that can only fail (and that the browser would log as an error).
+    paired = tablet_service.token_is_paired(db, request.cookies.get(TABLET_COOKIE))
+    return render(
+        request, "tablet.html", {"code": tablet_service.normalize_code(code), "paired": paired}
+    )
 
 
 @router.post("/pair", summary="Pair this tablet with the code shown on the console")
@@ -84,20 +94,54 @@ def events(
     hub: EventHubDep,
     tablet: TabletVisitDep,
 ) -> StreamingResponse:
-    slug, session_id = tablet.study.slug, tablet.device.session_id
+    session_id, device_id = tablet.device.session_id, tablet.device.id
+    assert device_id is not None
 
     def redraws_tablet(event: Event) -> bool:
         # Progress events come from this tablet's own taps: nothing for it to redraw.
         return event.session_id == session_id and event.type != "session.tablet_progress"
 
     def current_state() -> dict[str, Any]:
+        # Re-checks the device each time: an unpairing reaches the open stream at once.
         with session_scope(engine) as state_db:
-            study = study_service.get_study(state_db, slug)
-            visit = session_service.get_session(state_db, study, session_id)
-            return questionnaire_service.tablet_state(state_db, study=study, visit=visit)
+            return questionnaire_service.device_tablet_state(state_db, device_id=device_id)
+
+    def still_paired() -> bool:
+        with session_scope(engine) as check_db:
+            return tablet_service.device_is_paired(check_db, device_id)
 
     stream = sse.state_stream(request, hub=hub, wants=redraws_tablet, state=current_state)
-    return sse.sse_response(stream, request_db=db)
+    return sse.sse_response(_until_unpaired(stream, still_paired, session_id), request_db=db)
+
+
+async def _until_unpaired(
+    stream: AsyncIterator[str], still_paired: Callable[[], bool], session_id: int
+) -> AsyncIterator[str]:
+    """The tablet's stream, ended once its device is unpaired (after saying so).
+
+    The unpairing event redraws the state, which then says "unpaired"; a heartbeat also
+    re-checks the device, for an unpairing whose event this instance never saw.
+    """
+    try:
+        async for chunk in stream:
+            if chunk == sse.KEEP_ALIVE and not await run_in_threadpool(still_paired):
+                chunk = sse.sse_message("state", tablet_service.unpaired_state(session_id))
+            yield chunk
+            if chunk.startswith("event: state\n") and '"state": "unpaired"' in chunk:
+                return
+    finally:
+        await stream.aclose()  # type: ignore[attr-defined]
+
+
+@router.put(
+    "/held",
+    summary="Say what this tablet keeps and has not delivered (accepted even once unpaired)",
+)
+def report_held(
+    db: SessionDep, events: EventsDep, device: ReportingTabletDep, body: HeldReport
+) -> dict[str, int]:
+    kept = flows.report_held(db, events=events, device=device, report=body)
+    return {"reported": kept, "ignored": len(body.items) - kept}
 
 
 @router.put(

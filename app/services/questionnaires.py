@@ -42,6 +42,7 @@ from app.models.questionnaire import (
     ResponseSubmit,
     TabletDevice,
 )
+from app.services import tablets
 from app.services.audit import record_event
 from app.services.protocols import study_protocol
 from app.services.sessions import record_questionnaire_submitted, session_blocks
@@ -207,6 +208,19 @@ def tablet_state(session: Session, *, study: Study, visit: StudySession) -> dict
             "draft": {"answers": due.draft.answers, "item_times_ms": due.draft.item_times_ms},
         },
     }
+
+
+def device_tablet_state(session: Session, *, device_id: int) -> dict[str, Any]:
+    """The state for one device, re-checked: an unpaired device is told so, nothing else."""
+    device = session.get(TabletDevice, device_id)
+    if device is None:
+        return tablets.unpaired_state(0)
+    if not tablets.device_is_paired(session, device_id):
+        return tablets.unpaired_state(device.session_id)
+    visit = session.get(StudySession, device.session_id)
+    study = session.get(Study, visit.study_id) if visit is not None else None
+    assert visit is not None and study is not None  # a device is deleted with its visit
+    return tablet_state(session, study=study, visit=visit)
 
 
 # --- drafts and submissions ------------------------------------------------------------------

@@ -3,17 +3,39 @@
 from __future__ import annotations
 
 import io
+import ipaddress
 import secrets
-from datetime import timedelta
+from datetime import datetime, timedelta
+from typing import Any
+from urllib.parse import urlsplit
 
 import segno
 from sqlmodel import Session, col, select
 
 from app.errors import Conflict, NotAuthenticated
-from app.models import QuestionnaireDraft, SessionBlock, SessionStatus, StudySession, User
-from app.models.questionnaire import PairingPublic, TabletDevice, TabletStatus
+from app.instruments import load_instrument
+from app.models import (
+    BlockStatus,
+    Participant,
+    QuestionnaireDraft,
+    Response,
+    SessionBlock,
+    SessionStatus,
+    Study,
+    StudySession,
+    User,
+)
+from app.models.questionnaire import (
+    HeldAnswersPublic,
+    HeldItem,
+    HeldReport,
+    PairingPublic,
+    TabletDevice,
+    TabletStatus,
+)
 from app.security import hash_api_token
 from app.services.audit import record_event
+from app.services.protocols import study_protocol
 from hcbench_wire.clock import utcnow
 
 # No 0/O, 1/I/L: a code is read off a laptop screen and typed on a tablet.
@@ -33,6 +55,43 @@ def normalize_code(code: str) -> str:
 
 def tablet_url(public_url: str, code: str) -> str:
     return f"{public_url.rstrip('/')}/tablet?code={code}"
+
+
+LAB_SECTION = 'see "Running a session in the lab" in the README'
+
+
+def pairing_address_warning(public_url: str) -> str | None:
+    """Plain words for the experimenter when a tablet cannot open the pairing address.
+
+    Only the text of the address is read: nothing is resolved or sent on the network.
+    """
+    host = (urlsplit(public_url).hostname or "").lower()
+    try:
+        address = ipaddress.ip_address(host)
+    except ValueError:
+        address = None
+    loopback = host == "localhost" or host.endswith(".localhost")
+    if loopback or (address is not None and address.is_loopback):
+        return (
+            f'A tablet cannot open {host}: that address means "this computer" on every '
+            "device, so on the tablet it is the tablet itself. Start with "
+            "hcbench serve --host 0.0.0.0 and set HCBENCH_PUBLIC_URL to this computer's "
+            "address on the lab network (for example HCBENCH_PUBLIC_URL=http://192.168.1.20:8000); "
+            f"{LAB_SECTION}."
+        )
+    if address is not None and address.is_unspecified:
+        return (
+            f"A tablet cannot open {host}: the server listens on every interface, but {host} "
+            "is not an address to open. Set HCBENCH_PUBLIC_URL to this computer's address on "
+            "the lab network (for example HCBENCH_PUBLIC_URL=http://192.168.1.20:8000) and "
+            f"restart the server; {LAB_SECTION}."
+        )
+    if not host:
+        return (
+            f"The pairing address {public_url!r} names no host: set HCBENCH_PUBLIC_URL to the "
+            f"address tablets open (for example http://192.168.1.20:8000); {LAB_SECTION}."
+        )
+    return None
 
 
 def qr_svg(url: str) -> str:
@@ -85,7 +144,13 @@ def create_pairing(
     )
     session.commit()
     url = tablet_url(public_url, code)
-    return PairingPublic(code=code, expires_at=device.code_expires_at, url=url, qr_svg=qr_svg(url))
+    return PairingPublic(
+        code=code,
+        expires_at=device.code_expires_at,
+        url=url,
+        qr_svg=qr_svg(url),
+        address_warning=pairing_address_warning(public_url),
+    )
 
 
 def pair_device(session: Session, *, code: str) -> tuple[TabletDevice, str]:
@@ -141,6 +206,45 @@ def device_for_token(session: Session, token: str | None) -> TabletDevice:
     return device
 
 
+UNPAIRED_MESSAGE = "This tablet was unpaired; ask the experimenter."
+
+
+def token_is_paired(session: Session, token: str | None) -> bool:
+    """Whether this cookie's token opens a visit now (read-only: the page asks before the API)."""
+    if not token:
+        return False
+    device = session.exec(
+        select(TabletDevice).where(TabletDevice.token_hash == hash_api_token(token))
+    ).first()
+    return device is not None and device.unpaired_at is None
+
+
+def device_is_paired(session: Session, device_id: int) -> bool:
+    """Whether this device's token still opens its visit (read afresh by the caller's session)."""
+    device = session.get(TabletDevice, device_id)
+    return device is not None and device.token_hash is not None and device.unpaired_at is None
+
+
+def unpaired_state(session_id: int) -> dict[str, Any]:
+    """What an unpaired tablet is told on its event stream (its next request gets a 401)."""
+    return {"session_id": session_id, "state": "unpaired", "message": UNPAIRED_MESSAGE}
+
+
+def device_for_report(session: Session, token: str | None) -> TabletDevice:
+    """The device holding this token, paired or unpaired: either may say what it keeps.
+
+    A revoked token opens nothing else; an unknown one opens nothing at all.
+    """
+    device = None
+    if token:
+        device = session.exec(
+            select(TabletDevice).where(TabletDevice.token_hash == hash_api_token(token))
+        ).first()
+    if device is None:
+        raise NotAuthenticated("This tablet is not paired: enter the code from the console.")
+    return device
+
+
 def unpair_session(session: Session, *, visit: StudySession, actor: User | None) -> int:
     """Unpair every tablet of the visit (their tokens fail at once); returns how many."""
     now = utcnow()
@@ -161,6 +265,178 @@ def unpair_session(session: Session, *, visit: StudySession, actor: User | None)
     )
     session.commit()
     return count
+
+
+# --- what a tablet keeps undelivered ------------------------------------------------------
+
+
+def _draft_by_client_id(
+    session: Session, item: HeldItem | dict[str, Any]
+) -> QuestionnaireDraft | None:
+    """The server's draft the item names: the client id proves the tablet was given it."""
+    data = item if isinstance(item, dict) else item.model_dump()
+    draft = session.exec(
+        select(QuestionnaireDraft).where(
+            QuestionnaireDraft.block_id == data["block_id"],
+            QuestionnaireDraft.client_id == data["client_id"],
+        )
+    ).first()
+    if draft is None or not draft.instrument.startswith(f"{data['instrument']}/"):
+        return None
+    block = session.get(SessionBlock, draft.block_id)
+    return draft if block is not None and block.session_id == data["session_id"] else None
+
+
+def report_held(session: Session, *, device: TabletDevice, report: HeldReport) -> set[int]:
+    """Keep what the tablet says it holds undelivered; returns the visits whose view changed.
+
+    Only questionnaires still open on the server are kept: the item's client id must be the
+    one of a draft of that visit (a response deletes its draft, so delivered answers drop
+    out), which also means a tablet can only name questionnaires it was actually shown.
+    """
+    before = {int(item["session_id"]) for item in device.held or []}
+    kept = [
+        item.model_dump(mode="json")
+        for item in report.items
+        if _draft_by_client_id(session, item) is not None
+    ]
+    device.held = kept or None
+    device.held_reported_at = utcnow() if kept else None
+    session.add(device)
+    session.commit()
+    return before | {int(item["session_id"]) for item in kept}
+
+
+def held_answers(session: Session, *, visit: StudySession) -> list[HeldAnswersPublic]:
+    """Answers of this visit that a tablet keeps and has not delivered, newest report first.
+
+    A report stops counting once its answers have arrived: the response deleted the draft,
+    or (answers in progress) a tablet saved the draft again after the report.
+    """
+    holders = session.exec(
+        select(TabletDevice)
+        .where(col(TabletDevice.held_reported_at).is_not(None))
+        .order_by(col(TabletDevice.held_reported_at).desc())
+    )
+    found: dict[tuple[str, str], HeldAnswersPublic] = {}
+    for device in holders:
+        assert device.held_reported_at is not None
+        for item in device.held or []:
+            if item.get("session_id") != visit.id or (item["kind"], item["client_id"]) in found:
+                continue
+            draft = _draft_by_client_id(session, item)
+            if draft is None:
+                continue
+            block = session.get(SessionBlock, draft.block_id)
+            assert block is not None
+            if item["kind"] == "draft" and (
+                block.status != BlockStatus.awaiting_questionnaire
+                or draft.updated_at > device.held_reported_at
+            ):
+                continue
+            found[(item["kind"], item["client_id"])] = _held_public(
+                session, visit, device, item, draft, block, device.held_reported_at
+            )
+    return list(found.values())
+
+
+def _held_public(
+    session: Session,
+    visit: StudySession,
+    device: TabletDevice,
+    item: dict[str, Any],
+    draft: QuestionnaireDraft,
+    block: SessionBlock,
+    reported_at: datetime,
+) -> HeldAnswersPublic:
+    unpaired = device.unpaired_at is not None or device.token_hash is None
+    if device.session_id != visit.id:
+        other = session.get(StudySession, device.session_id)
+        participant = session.get(Participant, other.participant_id) if other else None
+        code = participant.code if participant else "?"
+        if unpaired:
+            holder, who = "unpaired", f"an unpaired tablet (last paired to another visit, {code})"
+        else:
+            holder, who = "other_visit", f"a tablet now paired to another visit ({code})"
+    elif unpaired:
+        holder, who = "unpaired", "an unpaired tablet"
+    else:
+        holder, who = "this_visit", "this visit's tablet, which is sending them"
+    name = draft.instrument  # the key, as the API and the exports name it: rosas/1
+    what = (
+        f"a submitted {name} questionnaire ({item['answered']} answers)"
+        if item["kind"] == "submission"
+        else f"{item['answered']} of {item['total']} {name} answers in progress"
+    )
+    advice = "" if holder == "this_visit" else "; pair it to this visit again to deliver them"
+    return HeldAnswersPublic(
+        kind=item["kind"],
+        block_id=block.id,  # type: ignore[arg-type]
+        block_number=block.block_index + 1,
+        instrument=draft.instrument,
+        answered=item["answered"],
+        total=item["total"],
+        holder=holder,  # type: ignore[arg-type]
+        holder_session_id=device.session_id,
+        reported_at=reported_at,
+        text=f"Block {block.block_index + 1}: {what}, kept on {who}, not delivered{advice}.",
+    )
+
+
+# --- the console's view of the tablet -------------------------------------------------------
+
+
+def _due(
+    session: Session, visit: StudySession
+) -> tuple[SessionBlock, QuestionnaireDraft | None] | None:
+    """The block whose questionnaire is due and its draft, read only (nothing is created)."""
+    study = session.get(Study, visit.study_id)
+    block = session.exec(
+        select(SessionBlock)
+        .where(
+            SessionBlock.session_id == visit.id,
+            SessionBlock.status == BlockStatus.awaiting_questionnaire,
+        )
+        .order_by(col(SessionBlock.block_index))
+    ).first()
+    if block is None or study is None:
+        return None
+    answered = set(session.exec(select(Response.instrument).where(Response.block_id == block.id)))
+    for use in study_protocol(study).instruments:
+        key = load_instrument(use.id, use.version).key
+        if key not in answered:
+            draft = session.exec(
+                select(QuestionnaireDraft).where(
+                    QuestionnaireDraft.block_id == block.id, QuestionnaireDraft.instrument == key
+                )
+            ).first()
+            return block, draft
+    return block, None
+
+
+def _summary(session: Session, visit: StudySession, paired: bool) -> str:
+    """What the tablet shows now, as far as the server knows, without claiming more."""
+    if visit.status == SessionStatus.completed:
+        return "“All done” screen: the visit is complete." if paired else "No tablet paired."
+    if visit.status == SessionStatus.aborted:
+        return "“All done” screen: the visit was aborted." if paired else "No tablet paired."
+    if not paired:
+        return "No tablet paired."
+    due = _due(session, visit)
+    if due is None:
+        return "Waiting screen"
+    block, draft = due
+    answered = len(draft.answers) if draft else 0
+    total = len(draft.item_order) if draft else 0
+    if answered == 0:
+        return f"Questionnaire of block {block.block_index + 1} shown, no answer yet"
+    if answered < total:
+        return f"Answering {answered}/{total}"
+    # The server cannot tell "not tapped yet" from "tapped while offline": say only what it knows.
+    return (
+        f"All {total} answered; submission not received yet "
+        "(a tablet offline sends it when its connection is back)"
+    )
 
 
 def tablet_status(session: Session, *, visit: StudySession) -> TabletStatus:
@@ -198,4 +474,6 @@ def tablet_status(session: Session, *, visit: StudySession) -> TabletStatus:
         pending_code=pending.pairing_code if pending else None,
         pending_code_expires_at=pending.code_expires_at if pending else None,
         progress=progress,
+        summary=_summary(session, visit, bool(paired)),
+        held=held_answers(session, visit=visit),
     )
