@@ -37,6 +37,7 @@ thead th { border-bottom: 2px solid #555; }
 nav ol { columns: 2; }
 .table-2 .mean { font-weight: 600; }
 .table-2 .detail { display: block; font-size: 0.8em; color: #555; }
+.caveats { background: #fdf0e6; border: 1px solid #d08a4c; padding: .4rem 1rem; }
 """
 
 
@@ -64,8 +65,9 @@ def to_html(
     Returns
     -------
     str
-        One HTML document: the sample, the missing-data policy, reliability, Fig. 3,
-        Tables I-III with the within-subject tests, planning and data-quality flags.
+        One HTML document: the small-sample caveats (under the title, when there are any),
+        the sample, the missing-data policy, reliability, Fig. 3, Tables I-III with the
+        within-subject tests, planning and data-quality flags.
         plotly.js is inlined once with the first figure; nothing is loaded from the network,
         so the file opens offline.
 
@@ -123,7 +125,8 @@ def to_html(
         f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
         f"<header><h1>{html.escape(title)}</h1>"
         f'<p class="meta">Protocol SHA-256: {sha} &middot; {html.escape(STATISTICS_SCHEMA)} '
-        f"&middot; {s['n']['participants']} participants</p>{banner}</header>\n"
+        f"&middot; {s['n']['participants']} participants</p>{banner}{_html_caveats(s)}"
+        "</header>\n"
         f"<nav><ol>{nav}</ol></nav>\n{body}\n</body>\n</html>\n"
     )
 
@@ -146,12 +149,13 @@ def html_tables(statistics: Mapping[str, Any]) -> dict[str, str]:
         ``reliability`` (that, per condition, and item-total correlations), ``table-1``,
         ``rm-anova``, ``friedman``, ``posthoc``, ``table-2``, ``table-3``, ``planning``,
         ``quality``: each an HTML fragment (a table, a list, or a "No data yet." note), every
-        value escaped.
+        value escaped. Every table shows its n; an alpha that cannot be read yet carries its
+        caveat (a Note column, or a dagger and the note under the short table).
     """
     s = statistics
     return {
         "sample": _html_sample(s),
-        "missing-data": _html_list(s["missing_data"]) + _html_counts(s),
+        "missing-data": _html_list(s["missing_data"]) + _html_counts(s) + _html_caveats(s),
         "alpha": _html_alpha_short(s),
         "reliability": _html_reliability(s),
         "table-1": _html_table_1(s),
@@ -209,6 +213,18 @@ def _html_list(items: Iterable[str]) -> str:
     return "<ul>" + "".join(f"<li>{html.escape(i)}</li>" for i in items) + "</ul>"
 
 
+def _html_caveats(s: Mapping[str, Any]) -> str:
+    """The document's small-sample caveats as a highlighted list; empty when there are none."""
+    caveats = s.get("caveats") or []
+    if not caveats:
+        return ""
+    return (
+        '<div class="caveats" data-caveats><strong>Small samples.</strong>'
+        + _html_list(caveats)
+        + "</div>"
+    )
+
+
 def _html_counts(s: Mapping[str, Any]) -> str:
     n = s["n"]
     excluded = ", ".join(f"{k}: {v}" for k, v in n["trials_excluded"].items()) or "none"
@@ -263,21 +279,30 @@ def _html_reliability(s: Mapping[str, Any]) -> str:
 
 
 def _html_alpha_short(s: Mapping[str, Any]) -> str:
-    """Alpha per factor in four narrow columns, for a dashboard card."""
+    """Alpha per factor in four narrow columns, for a dashboard card; a dagger marks an alpha
+    with a caveat, and the caveats follow the table."""
     rows = [
         {
             **row,
+            "alpha_text": number(row.get("alpha")) + (" †" if row.get("note") else ""),
             "ci": f"[{number(row.get('ci_low'))}, {number(row.get('ci_high'))}]",
         }
         for row in s["reliability"]["alpha"]
     ]
     columns: list[_Column] = [
         ("factor", "Factor", display_name),
-        ("alpha", "α", number),
+        ("alpha_text", "α", str),
         ("ci", "95% CI", str),
         ("n_responses", "n", integer),
     ]
-    return _html_table(rows, columns)
+    notes = [f"† {display_name(row['factor'])}: {row['note']}." for row in rows if row.get("note")]
+    caveats = (
+        f'<ul class="caveats" data-caveats>{"".join(f"<li>{html.escape(n)}</li>" for n in notes)}'
+        "</ul>"
+        if notes
+        else ""
+    )
+    return _html_table(rows, columns) + caveats
 
 
 def _alpha_columns() -> list[_Column]:
@@ -289,6 +314,7 @@ def _alpha_columns() -> list[_Column]:
         ("ci_high", "95% CI high", number),
         ("n_responses", "Responses", integer),
         ("n_items", "Items", integer),
+        ("note", "Note", _text),
     ]
 
 
@@ -440,15 +466,41 @@ def _html_planning(s: Mapping[str, Any]) -> str:
 
 
 def _html_quality(s: Mapping[str, Any]) -> str:
-    counts = s["quality"]["counts"]
+    quality = s["quality"]
+    counts = quality["counts"]
     summary = _html_list(f"{display_name(kind)}: {count}" for kind, count in counts.items())
-    return summary + _html_table(
-        s["quality"]["flags"],
-        [
-            ("kind", "Check", display_name),
-            ("entity", "Response / trial", str),
-            ("reason", "Reason", str),
-        ],
+    thresholds = _html_minimum_times(quality.get("minimum_times") or [])
+    return (
+        summary
+        + thresholds
+        + _html_table(
+            quality["flags"],
+            [
+                ("kind", "Check", display_name),
+                ("participant", "Participant", _text),
+                ("condition", "Condition", _text),
+                ("block_index", "Block", _block),
+                ("entity", "Id", str),
+                ("reason", "Reason", str),
+            ],
+        )
+    )
+
+
+def _html_minimum_times(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The shortest task times the time checks compare with, one line per scenario."""
+    if not rows:
+        return ""
+    lines = [
+        f"{row['scenario']}: participant {number(row['human_route_m'], 1)} m at "
+        f"{row['human_speed_max_mps']:g} m/s = {number(row['human_min_s'], 1)} s; robot "
+        f"{number(row['robot_route_m'], 1)} m at v_max {row['robot_v_max_mps']:g} m/s = "
+        f"{number(row['robot_min_s'], 1)} s"
+        for row in rows
+    ]
+    return (
+        '<p class="note">Shortest task times the protocol allows (route over top speed); '
+        "faster times are flagged:</p>" + _html_list(lines)
     )
 
 
@@ -463,6 +515,11 @@ def _p(value: Any) -> str:
 
 def _text(value: Any) -> str:
     return "" if value is None else str(value)
+
+
+def _block(value: Any) -> str:
+    """A 0-based block index as the console numbers blocks (from 1)."""
+    return "" if value is None else str(int(value) + 1)
 
 
 def _yes_no(value: Any) -> str:

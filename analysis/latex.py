@@ -1,8 +1,9 @@
-"""The statistics document as LaTeX: Tables I-III and the repeated-measures ANOVA.
+"""The statistics document as LaTeX: reliability, Tables I-III and the repeated-measures ANOVA.
 
 :func:`to_latex` renders the output of :func:`analysis.statistics.study_statistics` as
 ``table`` floats with booktabs rules, ready to paste into a paper; the metric names are
-typeset as in the reference paper.
+typeset as in the reference paper. Small samples are said: every cell of Tables II and III
+carries its n, and an alpha that cannot be read yet is marked and explained.
 """
 
 from __future__ import annotations
@@ -36,22 +37,27 @@ def to_latex(statistics: Mapping[str, Any]) -> str:
     Returns
     -------
     str
-        Four ``table`` floats (labels ``tab:anova``, ``tab:rm-anova``, ``tab:descriptives``,
-        ``tab:correlations``) using booktabs rules (``\\usepackage{booktabs}``). Missing
-        values are ``--``; p-values below 0.001 are ``<0.001``; in Table III a star marks
-        p < 0.05. Names are escaped; metric names are typeset as in the paper.
+        Five ``table`` floats (labels ``tab:reliability``, ``tab:anova``, ``tab:rm-anova``,
+        ``tab:descriptives``, ``tab:correlations``) using booktabs rules
+        (``\\usepackage{booktabs}``). Missing values are ``--``; p-values below 0.001 are
+        ``<0.001``; in Table III a star marks p < 0.05. Each cell of Tables II and III has
+        its n as a subscript (participants, trials); Table I has an n column. An alpha with
+        a caveat (:func:`analysis.statistics.alpha_note`) is marked with a dagger and the
+        caveat is in the caption. Names are escaped; metric names are typeset as in the
+        paper.
     """
     conditions = [str(c) for c in statistics["conditions"]]
     factors = list(statistics["factors"])
     synthetic = " Synthetic data." if statistics.get("synthetic") else ""
     parts = [
         "% hcbench statistics (" + STATISTICS_SCHEMA + "); needs \\usepackage{booktabs}",
+        _latex_reliability(statistics, synthetic),
         _latex_table(
             caption="One-way ANOVA of each measure across conditions (factors on the raw "
             "scale, robot-centered metrics over the robot conditions)." + synthetic,
             label="tab:anova",
-            header=["Metric", "Sum Sq", "df", "$F$", "$p$", r"$\eta^2$"],
-            align="lrrrrr",
+            header=["Metric", "Sum Sq", "df", "$F$", "$p$", r"$\eta^2$", "$n$"],
+            align="lrrrrrr",
             rows=[
                 [
                     _latex_name(row["metric"]),
@@ -60,6 +66,7 @@ def to_latex(statistics: Mapping[str, Any]) -> str:
                     number(row["F"]),
                     _latex_p(row["p"]),
                     number(row["eta2"]),
+                    integer(row.get("n")),
                 ]
                 for row in statistics["table_1"]
             ],
@@ -95,7 +102,8 @@ def to_latex(statistics: Mapping[str, Any]) -> str:
         ),
         _latex_table(
             caption="Mean (SD) per condition over participants; factors normalised to "
-            f"[0, 1]; {_n_phrase(statistics['table_2'])}." + synthetic,
+            f"[0, 1]; {_n_phrase(statistics['table_2'])}, each cell's $n$ as its subscript."
+            + synthetic,
             label="tab:descriptives",
             header=["Metric", *map(_latex_escape, conditions)],
             align="l" + "r" * len(conditions),
@@ -104,7 +112,7 @@ def to_latex(statistics: Mapping[str, Any]) -> str:
         _latex_table(
             caption="Correlation of the robot-centered metrics with the factors across "
             "robot trials: Pearson $r$, then the repeated-measures correlation; "
-            r"$^{*}$\,$p < 0.05$." + synthetic,
+            r"$^{*}$\,$p < 0.05$; the subscript is $n$, the trials with both values." + synthetic,
             label="tab:correlations",
             header=["Factor", *(_latex_name(m) for m in statistics["metrics"])],
             align="l" + "r" * len(statistics["metrics"]),
@@ -136,6 +144,50 @@ def _latex_table(
     )
 
 
+def _latex_reliability(statistics: Mapping[str, Any], synthetic: str) -> str:
+    """Cronbach's alpha per factor; an alpha with a caveat gets a dagger, the caption says why."""
+    rows = statistics.get("reliability", {}).get("alpha", [])
+    notes = list(dict.fromkeys(row["note"] for row in rows if row.get("note")))
+    symbols = [r"\dagger", r"\ddagger", r"\dagger\dagger", r"\ddagger\ddagger"]
+    marks = {
+        note: "$^{" + (symbols[i] if i < len(symbols) else r"\dagger" * (i + 1)) + "}$"
+        for i, note in enumerate(notes)
+    }
+    explained = "".join(f" {marks[note]}\\,{_latex_escape(_sentence(note))}" for note in notes)
+    return _latex_table(
+        caption="Internal consistency of each questionnaire factor: Cronbach's $\\alpha$ with "
+        "its 95\\% CI (Feldt), from $n$ complete responses to $k$ items." + explained + synthetic,
+        label="tab:reliability",
+        header=["Factor", r"$\alpha$", "95\\% CI", "$n$", "$k$"],
+        align="lrrrr",
+        rows=[
+            [
+                _latex_name(row["factor"]),
+                number(row.get("alpha")) + marks.get(row.get("note") or "", ""),
+                _ci(row.get("ci_low"), row.get("ci_high")),
+                integer(row.get("n_responses")),
+                integer(row.get("n_items")),
+            ]
+            for row in rows
+        ],
+    )
+
+
+def _sentence(note: str) -> str:
+    return note[:1].upper() + note[1:] + "."
+
+
+def _ci(low: Any, high: Any) -> str:
+    if low is None or high is None:
+        return "--"
+    return f"[{number(low, 2)}, {number(high, 2)}]"
+
+
+def _n_subscript(n: Any) -> str:
+    """The n of a cell as a subscript, e.g. ``$_{n=4}$``; nothing when it is unknown."""
+    return "" if n is None else f"$_{{n={int(n)}}}$"
+
+
 def _latex_descriptive_rows(
     table_2: list[dict[str, Any]], conditions: list[str]
 ) -> list[list[str]]:
@@ -144,6 +196,8 @@ def _latex_descriptive_rows(
         value = "--" if row["mean"] is None else number(row["mean"], 2)
         if row["mean"] is not None and row["sd"] is not None:
             value += f" ({number(row['sd'], 2)})"
+        if row["mean"] is not None:
+            value += _n_subscript(row.get("n"))
         cells.setdefault(row["metric"], {})[str(row["condition"])] = value
     return [
         [_latex_name(metric), *(by.get(c, "--") for c in conditions)]
@@ -167,8 +221,10 @@ def _latex_correlation_rows(
             for metric in metrics:
                 pair = by_pair.get((f"{factor}_norm", metric), {})
                 r = pair.get(value)
-                star = r"$^{*}$" if pair.get(p) is not None and pair[p] < 0.05 else ""
-                cells.append("--" if r is None else number(r) + star)
+                star = "^{*}" if pair.get(p) is not None and pair[p] < 0.05 else ""
+                n = "" if pair.get("n") is None else f"_{{n={int(pair['n'])}}}"
+                scripts = f"${star}{n}$" if star or n else ""
+                cells.append("--" if r is None else number(r) + scripts)
             rows.append([_latex_name(factor), *cells])
         if title == "Pearson":
             rows.append(r"\midrule")

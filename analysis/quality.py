@@ -6,13 +6,20 @@ suspicious, or missing (NA) when it passed. ``frame[frame["flag"].notna()]`` kee
 rows. :func:`quality_flags` runs the checks that apply to the frames it is given and stacks the
 flagged entities into one ``kind`` / ``entity`` / ``reason`` table for review.
 
+Plausibility checks compare recorded values with what the task allows:
+:func:`task_minimum_times` turns the protocol's waypoints, carton count, round trips and
+v_max into the shortest possible task time per scenario, and :func:`implausible_times`,
+:func:`implausible_baselines` and :func:`implausible_robot_baselines` flag times below it;
+:func:`metrics_out_of_range` flags metric values no correct input can give.
+
 The checks flag; they never drop data. Excluding a participant is the analyst's decision and
 belongs in the study report.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -20,16 +27,48 @@ import pandas as pd
 from analysis._checks import require_columns
 
 __all__ = [
+    "HUMAN_SPEED_MAX_MPS",
+    "MINIMUM_TIME_COLUMNS",
+    "RATIO_MAX",
     "ROBOT_METRICS",
     "aborted_trials",
     "fast_responses",
+    "implausible_baselines",
+    "implausible_robot_baselines",
+    "implausible_times",
+    "metrics_out_of_range",
     "quality_flags",
     "straightlining",
+    "task_minimum_times",
     "trials_without_robot_metrics",
 ]
 
 #: The six robot-centered metrics a robot trial is expected to report.
 ROBOT_METRICS: tuple[str, ...] = ("R_extra_r", "R_extra_h", "R_dist", "R_succ", "R_haza", "R_dec")
+
+#: The fastest a participant can cover the task's route, in m/s: about the maximum walking
+#: speed of healthy adults in their twenties (Bohannon 1997, Age and Ageing 26:15-19, reports
+#: about 2.5 m/s for men aged 20-29). The protocol's v_max is the robot's, not the person's.
+#: A time below route length / this speed is a timing error, not a fast participant.
+HUMAN_SPEED_MAX_MPS = 2.5
+
+#: Ratios of baseline to trial (R_extra_r, R_extra_h, R_dist) above this are flagged: the trial
+#: would have taken less than half the time (or path) of the same task alone.
+RATIO_MAX = 2.0
+
+#: Columns of :func:`task_minimum_times`.
+MINIMUM_TIME_COLUMNS: tuple[str, ...] = (
+    "scenario",
+    "human_route_m",
+    "human_speed_max_mps",
+    "human_min_s",
+    "robot_route_m",
+    "robot_v_max_mps",
+    "robot_min_s",
+)
+
+_UNIT_INTERVAL_METRICS = ("R_succ", "R_haza", "R_dec")
+_RATIO_METRICS = ("R_extra_r", "R_extra_h", "R_dist")
 
 
 def _flag_column(reasons: Sequence[str | None]) -> pd.Series:
@@ -336,6 +375,469 @@ def aborted_trials(
     )
 
 
+# --------------------------------------------------------------------------------------------
+# Plausibility: times the task allows, values the metrics can take
+# --------------------------------------------------------------------------------------------
+
+
+def task_minimum_times(
+    waypoints: Mapping[str, Mapping[str, Sequence[float]]],
+    *,
+    cartons: int,
+    robot_round_trips: int,
+    v_max_mps: float,
+    human_speed_max_mps: float = HUMAN_SPEED_MAX_MPS,
+) -> pd.DataFrame:
+    """The shortest possible task time per scenario: the route the task needs over top speed.
+
+    Parameters
+    ----------
+    waypoints : mapping
+        Scenario code -> waypoint name -> ``(x, y)`` in metres, as in the protocol's
+        ``scenarios``; ``H1``, ``H2``, ``R1`` and ``R2`` are needed.
+    cartons : int
+        Cartons the participant carries from H2 to H1 (the protocol's ``cartons``).
+    robot_round_trips : int
+        R1 -> R2 -> R1 trips the robot drives (the protocol's ``robot_round_trips``).
+    v_max_mps : float
+        The robot's maximum speed (the protocol's ``v_max_mps``).
+    human_speed_max_mps : float
+        The fastest a person covers the route (:data:`HUMAN_SPEED_MAX_MPS`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per scenario, in the order given (:data:`MINIMUM_TIME_COLUMNS`):
+
+        * ``scenario``: the scenario code.
+        * ``human_route_m``: ``(2 * cartons - 1) * |H1 H2|``: each carton carried from H2 to
+          H1 and the walks back to H2 between them.
+        * ``human_speed_max_mps``, ``human_min_s``: the speed and ``human_route_m`` over it.
+        * ``robot_route_m``: ``2 * robot_round_trips * |R1 R2|``: the shuttles.
+        * ``robot_v_max_mps``, ``robot_min_s``: v_max and ``robot_route_m`` over it.
+
+    Notes
+    -----
+    These are lower bounds, deliberately lenient so that only a timing error falls below
+    them: straight lines at top speed, no acceleration, no turning, no pause to pick up a
+    carton, and none of the walk from the start points HS and RS (whether the clock runs
+    during it is a lab's convention).
+
+    Raises
+    ------
+    ValueError
+        If a scenario lacks one of the four waypoints, or a count or speed is not positive.
+
+    Examples
+    --------
+    The carton-task template's coinciding layout (docs/protocol.md): H1 = R2 = (1.25, 0.8),
+    H2 = R1 = (1.25, 3.2), so both legs are 2.4 m.
+
+    >>> from analysis.quality import task_minimum_times
+    >>> points = {"H1": (1.25, 0.8), "H2": (1.25, 3.2), "R1": (1.25, 3.2), "R2": (1.25, 0.8)}
+    >>> times = task_minimum_times({"coinciding": points}, cartons=3, robot_round_trips=4,
+    ...                            v_max_mps=0.3)
+    >>> times[["scenario", "human_route_m", "human_min_s", "robot_route_m", "robot_min_s"]]
+         scenario  human_route_m  human_min_s  robot_route_m  robot_min_s
+    0  coinciding           12.0          4.8           19.2         64.0
+    """
+    for name, value in (("cartons", cartons), ("robot_round_trips", robot_round_trips)):
+        if not value >= 1:
+            raise ValueError(f"{name} must be at least 1, got {value!r}")
+    for name, value in (("v_max_mps", v_max_mps), ("human_speed_max_mps", human_speed_max_mps)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+    rows = []
+    for scenario, points in waypoints.items():
+        missing = [name for name in ("H1", "H2", "R1", "R2") if name not in points]
+        if missing:
+            raise ValueError(f"scenario {scenario!r} has no waypoints {missing}")
+        human_route = (2 * cartons - 1) * math.dist(points["H1"], points["H2"])
+        robot_route = 2 * robot_round_trips * math.dist(points["R1"], points["R2"])
+        rows.append(
+            (
+                str(scenario),
+                human_route,
+                float(human_speed_max_mps),
+                human_route / human_speed_max_mps,
+                robot_route,
+                float(v_max_mps),
+                robot_route / v_max_mps,
+            )
+        )
+    out = pd.DataFrame(rows, columns=list(MINIMUM_TIME_COLUMNS))
+    return out.astype({c: "float64" for c in MINIMUM_TIME_COLUMNS[1:]})
+
+
+def _seconds(value: float) -> str:
+    """A duration for a reason: two decimals below 1 s (0.04 s must not read as 0.0 s)."""
+    return f"{value:.2f}" if abs(value) < 1 else f"{value:.1f}"
+
+
+def _numbers(frame: pd.DataFrame, column: str) -> np.ndarray:
+    """A column as floats (NaN where missing or not a number; all NaN if absent)."""
+    if column not in frame.columns:
+        return np.full(len(frame), np.nan)
+    return pd.to_numeric(frame[column], errors="coerce").astype("float64").to_numpy()
+
+
+def _shorter(times: np.ndarray, minimum: np.ndarray) -> np.ndarray:
+    """Which times fall below their minimum; NaN on either side compares False (unknown
+    passes), and a time equal to the minimum up to rounding (12.0 m / 2.5 m/s computed as
+    4.800000000000001 s) is possible, so it passes."""
+    with np.errstate(invalid="ignore"):
+        return times < minimum * (1 - 1e-9)
+
+
+def _minimum_for(
+    frame: pd.DataFrame, scenario: str, minimum_times: pd.DataFrame, column: str
+) -> np.ndarray:
+    """``minimum_times[column]`` of each row's scenario (NaN for an unknown scenario)."""
+    require_columns(minimum_times, ["scenario", column], name="minimum_times")
+    by_scenario = dict(
+        zip(minimum_times["scenario"].astype(str), minimum_times[column], strict=True)
+    )
+    return (
+        frame[scenario].astype(str).map(by_scenario).astype("float64").to_numpy()
+        if len(frame)
+        else np.zeros(0)
+    )
+
+
+def implausible_times(
+    trials: pd.DataFrame,
+    minimum_times: pd.DataFrame,
+    *,
+    trial: str = "trial_id",
+    scenario: str = "scenario",
+    human_time: str = "human_time_s",
+    robot_time: str = "robot_duration_s",
+) -> pd.DataFrame:
+    """Flag trials whose participant's or robot's time is shorter than the task allows.
+
+    Parameters
+    ----------
+    trials : pandas.DataFrame
+        One row per trial, with its scenario and times (seconds; missing = not recorded,
+        never flagged; an absent column counts as missing).
+    minimum_times : pandas.DataFrame
+        :func:`task_minimum_times` of the study's protocol. Trials of a scenario it does not
+        list are not checked.
+    trial, scenario, human_time, robot_time : str
+        Column names: the trial id, its scenario, T^h_r and T^r_h.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per trial, in input order:
+
+        * ``trial``: the trial id.
+        * ``human_time_s``, ``human_min_s``: T^h_r and the shortest time the task allows.
+        * ``robot_time_s``, ``robot_min_s``: T^r_h and the robot's shortest time.
+        * ``flag``: ``"T^h_r X s is shorter than the task allows: ..."`` and/or
+          ``"robot time T^r_h X s is shorter ..."`` (joined by ``"; "``), saying the route,
+          the speed and the minimum; NA when both times are plausible or unknown.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> from analysis.quality import implausible_times, task_minimum_times
+    >>> points = {"H1": (0, 0), "H2": (0, 2.4), "R1": (0, 2.4), "R2": (0, 0)}
+    >>> minimum = task_minimum_times({"c": points}, cartons=3, robot_round_trips=4,
+    ...                              v_max_mps=0.3)
+    >>> trials = pd.DataFrame({"trial_id": [1, 2], "scenario": ["c", "c"],
+    ...                        "human_time_s": [0.9, 31.0], "robot_duration_s": [70.0, 20.0]})
+    >>> for reason in implausible_times(trials, minimum)["flag"]:
+    ...     print(reason)
+    T^h_r 0.90 s is shorter than the task allows: 12.0 m at 2.5 m/s take at least 4.8 s
+    robot time T^r_h 20.0 s is shorter than the task allows: 19.2 m of R1-R2 shuttles at v_max 0.3 m/s take at least 64.0 s
+    """  # noqa: E501
+    require_columns(trials, [trial, scenario], name="trials")
+    human, robot = _numbers(trials, human_time), _numbers(trials, robot_time)
+    human_min = _minimum_for(trials, scenario, minimum_times, "human_min_s")
+    robot_min = _minimum_for(trials, scenario, minimum_times, "robot_min_s")
+    human_route = _minimum_for(trials, scenario, minimum_times, "human_route_m")
+    human_speed = _minimum_for(trials, scenario, minimum_times, "human_speed_max_mps")
+    robot_route = _minimum_for(trials, scenario, minimum_times, "robot_route_m")
+    robot_speed = _minimum_for(trials, scenario, minimum_times, "robot_v_max_mps")
+    human_short, robot_short = _shorter(human, human_min), _shorter(robot, robot_min)
+    # Reasons only for the flagged rows: a large study has hundreds of thousands of trials.
+    reasons: list[str | None] = [None] * len(trials)
+    for i in np.flatnonzero(human_short | robot_short):
+        parts = []
+        if human_short[i]:
+            parts.append(
+                f"T^h_r {_seconds(human[i])} s is shorter than the task allows: "
+                f"{human_route[i]:.1f} m at {human_speed[i]:g} m/s take at least "
+                f"{_seconds(human_min[i])} s"
+            )
+        if robot_short[i]:
+            parts.append(
+                f"robot time T^r_h {_seconds(robot[i])} s is shorter than the task allows: "
+                f"{robot_route[i]:.1f} m of R1-R2 shuttles at v_max {robot_speed[i]:g} m/s "
+                f"take at least {_seconds(robot_min[i])} s"
+            )
+        reasons[i] = "; ".join(parts)
+    return pd.DataFrame(
+        {
+            "trial": trials[trial].to_numpy(),
+            "human_time_s": human,
+            "human_min_s": human_min,
+            "robot_time_s": robot,
+            "robot_min_s": robot_min,
+            "flag": _flag_column(reasons),
+        }
+    )
+
+
+def implausible_baselines(
+    trials: pd.DataFrame,
+    minimum_times: pd.DataFrame,
+    *,
+    session: str = "session_id",
+    participant: str = "participant",
+    scenario: str = "scenario",
+    baseline_time: str = "human_baseline_time_s",
+) -> pd.DataFrame:
+    """Flag human-alone baselines (T^h) shorter than the task allows.
+
+    Parameters
+    ----------
+    trials : pandas.DataFrame
+        Condition trials, each with the T^h of its visit and scenario (every trial of a visit
+        and scenario carries the same baseline); rows without a baseline time are skipped.
+    minimum_times : pandas.DataFrame
+        :func:`task_minimum_times` of the study's protocol.
+    session, participant, scenario, baseline_time : str
+        Column names: the visit, the participant (optional: absent gives NA), the scenario
+        and T^h.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per visit and scenario with a baseline, in order of first appearance:
+
+        * ``baseline``: ``"<session>/<scenario>"``, the baseline's id in the flags.
+        * ``participant``, ``session``, ``scenario``.
+        * ``time_s``: T^h; ``min_s``: the shortest time the task allows.
+        * ``flag``: ``"human-alone baseline T^h X s is shorter than the task allows: ..."``
+          (saying the route, the speed, the minimum and that R_extra_h uses it); NA when
+          plausible.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> from analysis.quality import implausible_baselines, task_minimum_times
+    >>> points = {"H1": (0, 0), "H2": (0, 2.4), "R1": (0, 2.4), "R2": (0, 0)}
+    >>> minimum = task_minimum_times({"c": points}, cartons=3, robot_round_trips=4,
+    ...                              v_max_mps=0.3)
+    >>> trials = pd.DataFrame({"session_id": [7, 7, 8], "participant": ["P1", "P1", "P2"],
+    ...                        "scenario": ["c", "c", "c"],
+    ...                        "human_baseline_time_s": [0.9, 0.9, 25.0]})
+    >>> implausible_baselines(trials, minimum)[["baseline", "time_s", "min_s"]]
+      baseline  time_s  min_s
+    0      7/c     0.9    4.8
+    1      8/c    25.0    4.8
+    >>> print(implausible_baselines(trials, minimum).at[0, "flag"])
+    human-alone baseline T^h 0.90 s (c) is shorter than the task allows: 12.0 m at 2.5 m/s take at least 4.8 s; R_extra_h of the visit's c trials uses it
+    """  # noqa: E501
+    require_columns(trials, [session, scenario, baseline_time], name="trials")
+    times = _numbers(trials, baseline_time)
+    rows = trials.loc[~np.isnan(times)].reindex(
+        columns=[session, participant, scenario, baseline_time]
+    )
+    rows = rows.drop_duplicates([session, scenario])
+    time_s = _numbers(rows, baseline_time)
+    min_s = _minimum_for(rows, scenario, minimum_times, "human_min_s")
+    route = _minimum_for(rows, scenario, minimum_times, "human_route_m")
+    speed = _minimum_for(rows, scenario, minimum_times, "human_speed_max_mps")
+    scenarios = rows[scenario].astype(str).to_numpy()
+    short = _shorter(time_s, min_s)
+    reasons = [
+        f"human-alone baseline T^h {_seconds(time_s[i])} s ({scenarios[i]}) is shorter than "
+        f"the task allows: {route[i]:.1f} m at {speed[i]:g} m/s take at least "
+        f"{_seconds(min_s[i])} s; R_extra_h of the visit's {scenarios[i]} trials uses it"
+        if short[i]
+        else None
+        for i in range(len(rows))
+    ]
+    return pd.DataFrame(
+        {
+            "baseline": [f"{s}/{c}" for s, c in zip(rows[session], scenarios, strict=True)],
+            "participant": rows[participant].to_numpy(),
+            "session": rows[session].to_numpy(),
+            "scenario": scenarios,
+            "time_s": time_s,
+            "min_s": min_s,
+            "flag": _flag_column(reasons),
+        }
+    )
+
+
+def implausible_robot_baselines(
+    robot_baselines: pd.DataFrame,
+    minimum_times: pd.DataFrame,
+    *,
+    condition: str = "condition",
+    scenario: str = "scenario",
+    duration: str = "duration_s",
+    valid: str | None = "valid",
+) -> pd.DataFrame:
+    """Flag robot-alone runs (T^r) shorter than the robot's shuttles at v_max allow.
+
+    Parameters
+    ----------
+    robot_baselines : pandas.DataFrame
+        One row per robot-alone run (the ``robot_baselines`` frame of
+        :mod:`analysis.frames`).
+    minimum_times : pandas.DataFrame
+        :func:`task_minimum_times` of the study's protocol.
+    condition, scenario, duration : str
+        Column names: the robot condition, the scenario and T^r of the run.
+    valid : str or None
+        Column marking runs that count; runs marked False are skipped (they are already set
+        aside). None checks every run.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per condition and scenario with a run, in order of first appearance:
+
+        * ``baseline``: ``"<condition>/<scenario>"``.
+        * ``condition``, ``scenario``.
+        * ``n_runs``: runs checked; ``n_short``: those below the minimum.
+        * ``min_s``: the shortest time the robot's shuttles allow.
+        * ``flag``: ``"K of N robot-alone runs ... are shorter than ..."`` with their times;
+          NA when none is.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> from analysis.quality import implausible_robot_baselines, task_minimum_times
+    >>> points = {"H1": (0, 0), "H2": (0, 2.4), "R1": (0, 2.4), "R2": (0, 0)}
+    >>> minimum = task_minimum_times({"c": points}, cartons=3, robot_round_trips=4,
+    ...                              v_max_mps=0.3)
+    >>> runs = pd.DataFrame({"condition": ["SNL"] * 3, "scenario": ["c"] * 3,
+    ...                      "duration_s": [80.0, 12.5, 3.0], "valid": [True, True, False]})
+    >>> print(implausible_robot_baselines(runs, minimum).at[0, "flag"])
+    1 of 2 valid robot-alone runs of SNL in c is shorter than the task allows (12.5 s): 19.2 m of R1-R2 shuttles at v_max 0.3 m/s take at least 64.0 s; T^r is their mean, so mark a wrong run invalid
+    """  # noqa: E501
+    require_columns(robot_baselines, [condition, scenario, duration], name="robot_baselines")
+    runs = robot_baselines
+    if valid is not None:
+        require_columns(robot_baselines, [valid], name="robot_baselines")
+        runs = runs[runs[valid].astype(bool).to_numpy()]
+    runs = runs.assign(
+        _time=_numbers(runs, duration),
+        _min=_minimum_for(runs, scenario, minimum_times, "robot_min_s"),
+        _route=_minimum_for(runs, scenario, minimum_times, "robot_route_m"),
+        _speed=_minimum_for(runs, scenario, minimum_times, "robot_v_max_mps"),
+    )
+    rows = []
+    for (code, where), group in runs.groupby([condition, scenario], sort=False, dropna=False):
+        times = group["_time"].to_numpy()
+        minimum = float(group["_min"].iat[0])
+        short = times[_shorter(times, np.full(len(times), minimum))]
+        reason = None
+        if len(short):
+            listed = ", ".join(f"{_seconds(t)} s" for t in short)
+            verb = "is" if len(short) == 1 else "are"
+            reason = (
+                f"{len(short)} of {len(group)} valid robot-alone runs of {code} in {where} "
+                f"{verb} shorter than the task allows ({listed}): "
+                f"{group['_route'].iat[0]:.1f} m of R1-R2 shuttles at v_max "
+                f"{group['_speed'].iat[0]:g} m/s take at least {_seconds(minimum)} s; T^r is "
+                "their mean, so mark a wrong run invalid"
+            )
+        rows.append((f"{code}/{where}", code, where, len(group), len(short), minimum, reason))
+    columns = ["baseline", "condition", "scenario", "n_runs", "n_short", "min_s"]
+    out = pd.DataFrame([r[:-1] for r in rows], columns=columns)
+    out = out.astype({"n_runs": "int64", "n_short": "int64", "min_s": "float64"})
+    out["flag"] = _flag_column([r[-1] for r in rows])
+    return out
+
+
+def metrics_out_of_range(
+    trials: pd.DataFrame,
+    *,
+    trial: str = "trial_id",
+    unit_interval: Sequence[str] = _UNIT_INTERVAL_METRICS,
+    ratios: Sequence[str] = _RATIO_METRICS,
+    ratio_max: float = RATIO_MAX,
+) -> pd.DataFrame:
+    """Flag metric values no correct input gives: shares outside [0, 1], absurd ratios.
+
+    Parameters
+    ----------
+    trials : pandas.DataFrame
+        One row per trial with metric columns (absent columns and missing values pass).
+    trial : str
+        Column identifying the trial.
+    unit_interval : sequence of str
+        Metrics that are shares or means of shares and must lie in [0, 1]: R_succ (a success
+        is 0 or 1), R_haza (hazard time within social time), R_dec (speed over v_max).
+    ratios : sequence of str
+        Baseline-over-trial ratios (R_extra_r, R_extra_h, R_dist): they must be positive,
+        and above ``ratio_max`` the trial would have taken less than ``1 / ratio_max`` of
+        the same task alone, which points to a wrong baseline or trial value.
+    ratio_max : float
+        The largest plausible ratio (:data:`RATIO_MAX`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per trial, in input order:
+
+        * ``trial``: the trial id.
+        * ``n_out_of_range``: how many metrics of the trial are flagged.
+        * ``flag``: the values and the rule each breaks, joined by ``"; "``; NA otherwise.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> from analysis.quality import metrics_out_of_range
+    >>> trials = pd.DataFrame({"trial_id": [1, 2, 3], "R_succ": [1.0, 1.5, 0.0],
+    ...                        "R_extra_h": [0.9, 6.3, -1.0]})
+    >>> metrics_out_of_range(trials)["flag"].tolist()  # doctest: +NORMALIZE_WHITESPACE
+    [nan, 'R_succ 1.5 is outside [0, 1]; R_extra_h 6.30 is above 2: the trial took less than
+    half its baseline, so one of the two is wrong', 'R_extra_h -1 is not positive']
+    """
+    require_columns(trials, [trial], name="trials")
+    if not ratio_max > 0:
+        raise ValueError("ratio_max must be positive")
+    parts: dict[int, list[str]] = {}  # flagged rows only
+    fraction = "half" if ratio_max == 2 else f"1/{ratio_max:g}"
+    for metric in (*unit_interval, *ratios):
+        values = _numbers(trials, metric)
+        with np.errstate(invalid="ignore"):
+            if metric in unit_interval:
+                bad = (values < 0) | (values > 1)
+            else:
+                bad = (values <= 0) | (values > ratio_max)
+        for i in np.flatnonzero(bad):
+            v, said = values[i], parts.setdefault(int(i), [])
+            if metric in unit_interval:
+                said.append(f"{metric} {v:.3g} is outside [0, 1]")
+            elif v <= 0:
+                said.append(f"{metric} {v:.3g} is not positive")
+            else:
+                said.append(
+                    f"{metric} {v:.2f} is above {ratio_max:g}: the trial took less than "
+                    f"{fraction} its baseline, so one of the two is wrong"
+                )
+    counts = np.zeros(len(trials), dtype="int64")
+    reasons: list[str | None] = [None] * len(trials)
+    for i, said in parts.items():
+        counts[i], reasons[i] = len(said), "; ".join(said)
+    return pd.DataFrame(
+        {
+            "trial": trials[trial].to_numpy(),
+            "n_out_of_range": counts,
+            "flag": _flag_column(reasons),
+        }
+    )
+
+
 def quality_flags(
     *,
     answers: pd.DataFrame | None = None,
@@ -351,6 +853,10 @@ def quality_flags(
     metrics: Sequence[str] = ROBOT_METRICS,
     condition: str | None = "condition",
     no_robot_conditions: Sequence[str] = ("HH",),
+    minimum_times: pd.DataFrame | None = None,
+    human_baselines: pd.DataFrame | None = None,
+    robot_baselines: pd.DataFrame | None = None,
+    ratio_max: float = RATIO_MAX,
 ) -> pd.DataFrame:
     """Run the applicable checks and list every flagged entity in one table.
 
@@ -361,10 +867,19 @@ def quality_flags(
     responses : pandas.DataFrame, optional
         Questionnaire responses, for :func:`fast_responses`.
     trials : pandas.DataFrame, optional
-        Trials, for :func:`trials_without_robot_metrics` and (if ``status`` is not None)
-        :func:`aborted_trials`.
+        Trials, for :func:`trials_without_robot_metrics`, :func:`metrics_out_of_range`,
+        (if ``status`` is not None) :func:`aborted_trials` and (with ``minimum_times``)
+        :func:`implausible_times`, which checks only the completed trials when ``status`` is
+        given: an aborted trial's times are short by design.
+    minimum_times : pandas.DataFrame, optional
+        :func:`task_minimum_times` of the protocol; without it the time checks are skipped.
+    human_baselines : pandas.DataFrame, optional
+        Rows with the human-alone baseline times, for :func:`implausible_baselines` (with
+        ``minimum_times``); default ``trials``.
+    robot_baselines : pandas.DataFrame, optional
+        Robot-alone runs, for :func:`implausible_robot_baselines` (with ``minimum_times``).
     response, value, duration, n_items, min_seconds_per_item, trial, status, metrics, \
-condition, no_robot_conditions
+condition, no_robot_conditions, ratio_max
         Passed to the individual checks.
 
     Returns
@@ -372,9 +887,11 @@ condition, no_robot_conditions
     pandas.DataFrame
         One row per flag (an entity failing two checks appears twice):
 
-        * ``kind``: ``"straightlining"``, ``"fast_response"``, ``"aborted_trial"`` or
-          ``"missing_robot_metrics"``.
-        * ``entity``: the response or trial id, as a string.
+        * ``kind``: ``"straightlining"``, ``"fast_response"``, ``"aborted_trial"``,
+          ``"missing_robot_metrics"``, ``"metric_out_of_range"``, ``"implausible_time"``,
+          ``"implausible_baseline"`` or ``"implausible_robot_baseline"``.
+        * ``entity``: the response or trial id, the human baseline's ``"<session>/<scenario>"``
+          or the robot baseline's ``"<condition>/<scenario>"``, as a string.
         * ``reason``: the check's ``flag`` text.
 
     Examples
@@ -415,6 +932,24 @@ condition, no_robot_conditions
             no_robot_conditions=no_robot_conditions,
         )
         parts.append(("missing_robot_metrics", missing, "trial"))
+        ranges = metrics_out_of_range(trials, trial=trial, ratio_max=ratio_max)
+        parts.append(("metric_out_of_range", ranges, "trial"))
+    if minimum_times is not None:
+        if trials is not None:
+            timed = trials
+            if status is not None:
+                require_columns(trials, [status], name="trials")
+                done = trials[status].astype(str).str.strip().str.casefold() == "completed"
+                timed = trials[done.to_numpy()]
+            times = implausible_times(timed, minimum_times, trial=trial)
+            parts.append(("implausible_time", times, "trial"))
+        baselines = human_baselines if human_baselines is not None else trials
+        if baselines is not None:
+            human = implausible_baselines(baselines, minimum_times)
+            parts.append(("implausible_baseline", human, "baseline"))
+        if robot_baselines is not None:
+            robot = implausible_robot_baselines(robot_baselines, minimum_times)
+            parts.append(("implausible_robot_baseline", robot, "baseline"))
     frames = [
         pd.DataFrame(
             {

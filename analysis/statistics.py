@@ -6,7 +6,8 @@ ANOVA), repeated-measures ANOVA, Friedman, post-hoc tests, Table II (descriptive
 (correlations), the sample, data-quality flags and the sample size for the target power. The
 maths lives in :mod:`analysis.stats`, :mod:`analysis.reliability`, :mod:`analysis.power` and
 :mod:`analysis.quality`; this module chooses the data for each table and states how
-(``missing_data``).
+(``missing_data``), and says where a sample is too small to read a number (``caveats``, the
+``note`` of each alpha; every table row carries its n).
 
 The outputs read this document only: :func:`analysis.figures.study_figures` (the plotly
 figures), :func:`analysis.latex.to_latex` (Tables I-III) and :mod:`analysis.html_report` (the
@@ -38,7 +39,9 @@ from analysis.rcm import METRICS
 
 __all__ = [
     "MISSING_DATA_POLICY",
+    "QUALITY_KINDS",
     "STATISTICS_SCHEMA",
+    "alpha_note",
     "data_quality",
     "study_statistics",
 ]
@@ -48,6 +51,18 @@ STATISTICS_SCHEMA = "hcbench.statistics/1"
 
 #: Trial statuses of trials that have not happened yet; the quality checks skip them.
 PENDING_TRIAL_STATUSES: tuple[str, ...] = ("planned", "running")
+
+#: Every kind of data-quality flag, in the order ``quality.counts`` lists them.
+QUALITY_KINDS: tuple[str, ...] = (
+    "straightlining",
+    "fast_response",
+    "aborted_trial",
+    "missing_robot_metrics",
+    "metric_out_of_range",
+    "implausible_time",
+    "implausible_baseline",
+    "implausible_robot_baseline",
+)
 
 #: How every table treats missing data; repeated in the output so a reader of the JSON has it.
 MISSING_DATA_POLICY: tuple[str, ...] = (
@@ -91,6 +106,8 @@ def study_statistics(
     alpha: float = 0.05,
     assumed_np2: Mapping[str, float] | None = None,
     min_seconds_per_item: float = 1.0,
+    minimum_times: pd.DataFrame | None = None,
+    robot_baselines: pd.DataFrame | None = None,
 ) -> dict[str, Any]:
     """Every statistic of the study, as plain JSON-ready values.
 
@@ -115,6 +132,11 @@ def study_statistics(
         or metric (``R_haza``), e.g. from the literature before a pilot.
     min_seconds_per_item : float
         A questionnaire faster than this per item is flagged.
+    minimum_times : pandas.DataFrame, optional
+        :func:`analysis.quality.task_minimum_times` of the protocol: trials and baselines
+        faster than the task allows are flagged. Without it the time checks are skipped.
+    robot_baselines : pandas.DataFrame, optional
+        The robot-alone runs (:mod:`analysis.frames`), checked against ``minimum_times``.
 
     Returns
     -------
@@ -134,8 +156,11 @@ def study_statistics(
         * ``missing_data``: :data:`MISSING_DATA_POLICY`.
         * ``sample``: :func:`analysis.stats.demographics` plus ``status`` counts.
         * ``reliability``: ``alpha`` (per instrument and factor: ``alpha, ci_low, ci_high,
-          n_responses, n_items``), ``alpha_by_condition`` (the same per condition) and
+          n_responses, n_items, note``, the note from :func:`alpha_note`, None when the
+          value can be read), ``alpha_by_condition`` (the same per condition) and
           ``item_total`` (``r_item_rest, alpha_if_deleted, n`` per item).
+        * ``caveats``: sentences saying which numbers rest on too small a sample (today:
+          alphas from fewer responses than items, and negative alphas); empty when none.
         * ``table_1``: :func:`analysis.stats.anova_table` rows (``sum_sq, df_between,
           df_within, F, p, eta2, n, note``).
         * ``rm_anova``: :func:`analysis.stats.rm_anova_table` rows (``F, df1, df2, p, p_gg,
@@ -153,8 +178,8 @@ def study_statistics(
           (:func:`analysis.power.power_table` plus ``np2_source`` = ``"observed"`` or
           ``"assumed"``) and ``n_required_max``, the largest ``n_required`` over the
           factors (None if none is defined).
-        * ``quality``: ``counts`` per kind and ``flags`` (``kind, entity, reason``) from
-          :func:`analysis.quality.quality_flags`.
+        * ``quality``: :func:`data_quality`: ``counts`` per kind, ``flags`` (``kind, entity,
+          participant, condition, block_index, reason``) and ``minimum_times``.
 
     Raises
     ------
@@ -210,6 +235,7 @@ def study_statistics(
         return _stacked(function(scores, norm, **kwargs), function(robot_trials, metrics, **kwargs))
 
     rm_anova = both(stats.rm_anova_table)
+    reliability_tables = _reliability(answers, instrument_factors, order)
     result: dict[str, Any] = {
         "schema": STATISTICS_SCHEMA,
         "synthetic": _is_synthetic(synthetic, answers, responses, trials, participants),
@@ -231,7 +257,8 @@ def study_statistics(
             **stats.demographics(participants),
             "status": participants["status"].astype(str).value_counts().to_dict(),
         },
-        "reliability": _reliability(answers, instrument_factors, order),
+        "reliability": reliability_tables,
+        "caveats": _caveats(reliability_tables),
         "table_1": _records(
             _stacked(
                 stats.anova_table(stats.aggregate_repeats(scores, raw), raw),
@@ -252,7 +279,15 @@ def study_statistics(
         ),
         "table_3": _records(stats.correlation_table(robot_trials, metrics, norm)),
         "planning": _planning(rm_anova, factors, power, alpha, assumed_np2),
-        "quality": data_quality(answers, responses, trials, human_conditions, min_seconds_per_item),
+        "quality": data_quality(
+            answers,
+            responses,
+            trials,
+            human_conditions,
+            min_seconds_per_item,
+            minimum_times=minimum_times,
+            robot_baselines=robot_baselines,
+        ),
     }
     return _json_safe(result)
 
@@ -318,9 +353,13 @@ def _reliability(
         if rows.empty:
             continue
         overall.append(
-            reliability.cronbach_alpha_by_factor(rows, item_factors).assign(instrument=instrument)
+            _with_alpha_notes(reliability.cronbach_alpha_by_factor(rows, item_factors)).assign(
+                instrument=instrument
+            )
         )
-        per_condition = reliability.cronbach_alpha_by_factor(rows, item_factors, groups="condition")
+        per_condition = _with_alpha_notes(
+            reliability.cronbach_alpha_by_factor(rows, item_factors, groups="condition")
+        )
         rank = {c: i for i, c in enumerate(order)}
         per_condition = per_condition.assign(
             instrument=instrument,
@@ -349,6 +388,75 @@ def _reliability(
         "alpha_by_condition": first_instrument(by_condition),
         "item_total": first_instrument(item_total),
     }
+
+
+def alpha_note(alpha: float | None, n_responses: int, n_items: int) -> str | None:
+    """Why a Cronbach's alpha cannot be read at face value, or None when it can.
+
+    Parameters
+    ----------
+    alpha : float or None
+        The coefficient (None or NaN when undefined).
+    n_responses : int
+        Complete responses it was computed from.
+    n_items : int
+        Items of the factor.
+
+    Returns
+    -------
+    str or None
+        Fewer than 2 responses: alpha is undefined. Fewer responses than items: alpha is
+        unstable: its sampling spread is so wide that values far below 0 appear from
+        consistent items (the issue's N = 4 pilot showed -5.8 and -22 for 6-item factors).
+        A negative alpha from enough responses: the items covary negatively on average,
+        which points to a scoring problem (a reverse-keyed item) rather than to the sample.
+
+    Examples
+    --------
+    >>> print(alpha_note(-5.8, 4, 6))
+    4 responses for 6 items: with fewer responses than items alpha is unstable (values far below 0 appear by chance); do not read it yet
+    >>> alpha_note(0.82, 40, 6) is None
+    True
+    """  # noqa: E501
+    if n_responses < 2:
+        return f"{n_responses} complete response{'s' if n_responses != 1 else ''}: alpha needs 2"
+    if n_responses < n_items:
+        return (
+            f"{n_responses} responses for {n_items} items: with fewer responses than items "
+            "alpha is unstable (values far below 0 appear by chance); do not read it yet"
+        )
+    if alpha is not None and math.isfinite(alpha) and alpha < 0:
+        return (
+            "negative alpha: the items covary negatively on average; check the reverse-keyed "
+            "items and the scoring"
+        )
+    return None
+
+
+def _with_alpha_notes(table: pd.DataFrame) -> pd.DataFrame:
+    """The alpha table with :func:`alpha_note` of each row in ``note``."""
+    notes = [
+        alpha_note(None if pd.isna(a) else float(a), int(n), int(k))
+        for a, n, k in zip(table["alpha"], table["n_responses"], table["n_items"], strict=True)
+    ]
+    return table.assign(note=pd.Series(notes, index=table.index, dtype="object"))
+
+
+def _caveats(reliability_tables: Mapping[str, list[dict[str, Any]]]) -> list[str]:
+    """The small-sample caveats of the document, as sentences for its readers."""
+    caveats = [
+        f"Cronbach's alpha of {row['factor']} ({row['instrument']}): {row['note']}."
+        for row in reliability_tables["alpha"]
+        if row.get("note")
+    ]
+    by_condition = reliability_tables["alpha_by_condition"]
+    small = [r for r in by_condition if r.get("note") and r["n_responses"] < r["n_items"]]
+    if small:
+        caveats.append(
+            f"Cronbach's alpha per condition: {len(small)} of {len(by_condition)} values rest "
+            "on fewer responses than items; do not read them yet."
+        )
+    return caveats
 
 
 def _planning(
@@ -389,11 +497,15 @@ def data_quality(
     trials: pd.DataFrame,
     human_conditions: Sequence[str],
     min_seconds_per_item: float = 1.0,
+    *,
+    minimum_times: pd.DataFrame | None = None,
+    robot_baselines: pd.DataFrame | None = None,
 ) -> dict[str, Any]:
     """The data-quality flags of a study, as in ``study_statistics(...)["quality"]``.
 
     Trials still planned or running (:data:`PENDING_TRIAL_STATUSES`) are not checked: they
-    are neither aborted nor missing their metrics yet.
+    are neither aborted nor missing their metrics yet. The human-alone baselines are checked
+    on every trial row (a visit's baselines are done before its condition trials start).
 
     Parameters
     ----------
@@ -403,13 +515,22 @@ def data_quality(
         Conditions without a robot (their trials need no robot metrics).
     min_seconds_per_item : float
         A questionnaire faster than this per item is flagged.
+    minimum_times : pandas.DataFrame, optional
+        :func:`analysis.quality.task_minimum_times` of the protocol; without it the time
+        checks are skipped.
+    robot_baselines : pandas.DataFrame, optional
+        The robot-alone runs, checked against ``minimum_times``.
 
     Returns
     -------
     dict
-        ``counts``: kind -> number of flags, for ``straightlining``, ``fast_response``,
-        ``aborted_trial`` and ``missing_robot_metrics``; ``flags``: rows of ``kind, entity,
-        reason``.
+        * ``counts``: kind -> number of flags, for every kind of :data:`QUALITY_KINDS`.
+        * ``flags``: rows of ``kind``, ``entity`` (see
+          :func:`analysis.quality.quality_flags`), ``participant``, ``condition``,
+          ``block_index`` (0-based; what the entity belongs to, None where it has none, e.g.
+          the condition of a human baseline) and ``reason``.
+        * ``minimum_times``: the rows of ``minimum_times`` (the thresholds used), empty
+          without it.
     """
     # A trial still planned or running has not gone wrong: it has not happened yet. Flagging it
     # would bury the real flags of a study in progress under its future trials.
@@ -417,16 +538,68 @@ def data_quality(
     flags = quality.quality_flags(
         answers=answers[["response_id", "value"]],
         responses=responses[["response_id", "total_time_s", "n_items"]],
-        trials=done[["trial_id", "condition", "status", *METRICS]],
+        trials=done[
+            ["trial_id", "condition", "scenario", "status", "human_time_s", "robot_duration_s"]
+            + list(METRICS)
+        ],
         min_seconds_per_item=min_seconds_per_item,
         no_robot_conditions=human_conditions,
+        minimum_times=minimum_times,
+        human_baselines=trials[["session_id", "participant", "scenario", "human_baseline_time_s"]],
+        robot_baselines=robot_baselines,
     )
-    kinds = ("straightlining", "fast_response", "aborted_trial", "missing_robot_metrics")
     counts = flags["kind"].value_counts()
     return {
-        "counts": {kind: int(counts.get(kind, 0)) for kind in kinds},
-        "flags": _records(flags),
+        "counts": {kind: int(counts.get(kind, 0)) for kind in QUALITY_KINDS},
+        "flags": _records(_flag_context(flags, responses, trials)),
+        "minimum_times": [] if minimum_times is None else _records(minimum_times),
     }
+
+
+#: Flag kinds whose entity is a questionnaire response, a trial, or a human baseline.
+_RESPONSE_KINDS = ("straightlining", "fast_response")
+_TRIAL_KINDS = ("aborted_trial", "missing_robot_metrics", "metric_out_of_range", "implausible_time")
+
+
+def _flag_context(
+    flags: pd.DataFrame, responses: pd.DataFrame, trials: pd.DataFrame
+) -> pd.DataFrame:
+    """The flags with the participant, condition and block their entity belongs to."""
+    context_columns = ["participant", "condition", "block_index"]
+
+    def lookup(frame: pd.DataFrame, key: str, kinds: Sequence[str]) -> dict[str, tuple[Any, ...]]:
+        # Only the flagged entities: a large study has hundreds of thousands of rows.
+        wanted = set(flags.loc[flags["kind"].isin(list(kinds)), "entity"])
+        ids = frame[key].astype(str)
+        rows = frame.loc[ids.isin(wanted).to_numpy(), context_columns].astype(object)
+        keys = ids[ids.isin(wanted)]
+        return dict(zip(keys, rows.itertuples(index=False, name=None), strict=True))
+
+    by_response = lookup(responses, "response_id", _RESPONSE_KINDS)
+    by_trial = lookup(trials, "trial_id", _TRIAL_KINDS)
+    baselines = trials.drop_duplicates(["session_id", "scenario"])
+    by_baseline = {
+        f"{session}/{scenario}": (code, None, None)
+        for session, scenario, code in zip(
+            baselines["session_id"], baselines["scenario"], baselines["participant"], strict=True
+        )
+    }
+    empty = (None, None, None)
+    context = []
+    for kind, entity in zip(flags["kind"], flags["entity"], strict=True):
+        if kind in _RESPONSE_KINDS:
+            context.append(by_response.get(entity, empty))
+        elif kind in _TRIAL_KINDS:
+            context.append(by_trial.get(entity, empty))
+        elif kind == "implausible_baseline":
+            context.append(by_baseline.get(entity, empty))
+        elif kind == "implausible_robot_baseline":
+            context.append((None, entity.partition("/")[0], None))
+        else:
+            context.append(empty)
+    extra = pd.DataFrame(context, columns=context_columns, dtype=object, index=flags.index)
+    out = pd.concat([flags[["kind", "entity"]], extra, flags[["reason"]]], axis=1)
+    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ from app.models.types import check_slug
 from app.services import exports as export_service
 from app.services.frame_loader import load_study_frames, protocol_sha256
 from app.services.frame_writer import write_study_frames
-from app.services.protocols import export_document, validate_protocol
+from app.services.protocols import export_document, study_protocol, validate_protocol
 from app.services.statistics import filter_frames, render_statistics, statistics_of_frames
 from app.services.studies import create_study_with_protocol
 
@@ -95,7 +95,10 @@ def build_bundle(engine: sa.Engine, study: Study) -> IO[bytes]:
             add("codebook.json", iter([_json_bytes(book)]))
             add("codebook.csv", iter([export_service.codebook_csv(book).encode()]))
             filtered, account = filter_frames(load_study_frames(session, study))
-            statistics = {"study": study.slug, **statistics_of_frames(filtered, filters=account)}
+            statistics = {
+                "study": study.slug,
+                **statistics_of_frames(filtered, filters=account, protocol=study_protocol(study)),
+            }
             add("statistics.json", iter([_json_bytes(statistics)]))
             page = render_statistics(statistics, "html", title=study.name, trials=filtered.trials)
             add("report.html", iter([page.encode()]))

@@ -33,7 +33,12 @@ from app.models import (
     Trial,
 )
 from app.services.frame_loader import load_study_frames
-from app.services.statistics import MIN_SECONDS_PER_ITEM, study_statistics_for
+from app.services.protocols import study_protocol
+from app.services.statistics import (
+    MIN_SECONDS_PER_ITEM,
+    study_statistics_for,
+    task_minimum_times,
+)
 from hcbench_wire.clock import utcnow
 
 logger = logging.getLogger(__name__)
@@ -199,9 +204,9 @@ def compute_results_view(session: Session, study: Study, filters: ResultFilters)
     -------
     dict
         ``study``, ``filters``, ``generated_at`` (ISO 8601, UTC), ``synthetic``, ``n``,
-        ``quality_counts``, ``tables`` (section key -> HTML fragment) and ``figures``
-        (figure name -> plotly JSON with ``data`` and ``layout``; a figure without data yet
-        is absent).
+        ``quality_counts``, ``caveats`` (the small-sample caveats), ``tables`` (section key
+        -> HTML fragment) and ``figures`` (figure name -> plotly JSON with ``data`` and
+        ``layout``; a figure without data yet is absent).
     """
     statistics = study_statistics_for(session, study, **asdict(filters))
     figures = {
@@ -214,6 +219,7 @@ def compute_results_view(session: Session, study: Study, filters: ResultFilters)
         "synthetic": statistics["synthetic"],
         "n": statistics["n"],
         "quality_counts": statistics["quality"]["counts"],
+        "caveats": statistics["caveats"],
         "tables": html_tables(statistics),
         "figures": figures,
     }
@@ -223,7 +229,8 @@ def quality_flag_counts(session: Session, study: Study) -> dict[str, int]:
     """How many data-quality flags the study's data raise now, per kind (for the studies page).
 
     A flag stays open while its cause is in the data: a straight-lined or too fast response, an
-    aborted trial, a robot trial without metrics. The results page lists each one.
+    aborted trial, a robot trial without metrics, a value out of range, a time shorter than the
+    task allows. The results page lists each one.
     """
     return RESULTS_CACHE.get(
         cache_key(session, study, "quality"), lambda: _quality_flag_counts(session, study)
@@ -234,7 +241,13 @@ def _quality_flag_counts(session: Session, study: Study) -> dict[str, int]:
     frames = load_study_frames(session, study)
     human = [code for code, kind in frames.condition_kinds.items() if kind == "human"]
     quality = data_quality(
-        frames.answers, frames.responses, frames.trials, human, MIN_SECONDS_PER_ITEM
+        frames.answers,
+        frames.responses,
+        frames.trials,
+        human,
+        MIN_SECONDS_PER_ITEM,
+        minimum_times=task_minimum_times(study_protocol(study)),
+        robot_baselines=frames.robot_baselines,
     )
     return quality["counts"]
 

@@ -29,7 +29,9 @@ from analysis.latex import to_latex
 from analysis.statistics import study_statistics
 from app.errors import InvalidInput
 from app.models import ParticipantStatus, SessionStatus, Study
+from app.models.protocol import Protocol
 from app.services.frame_loader import StudyFrames, load_study_frames
+from app.services.protocols import study_protocol
 
 __all__ = [
     "MIN_SECONDS_PER_ITEM",
@@ -39,6 +41,7 @@ __all__ = [
     "render_statistics",
     "statistics_of_frames",
     "study_statistics_for",
+    "task_minimum_times",
 ]
 
 #: A questionnaire faster than this per item is flagged (the report's default).
@@ -143,10 +146,26 @@ def filter_frames(
     return filtered, account
 
 
+def task_minimum_times(protocol: Protocol) -> pd.DataFrame:
+    """The shortest task time per scenario the protocol allows (the time checks' thresholds)."""
+    return quality.task_minimum_times(
+        {scenario.code: scenario.waypoints for scenario in protocol.scenarios},
+        cartons=protocol.parameters.cartons,
+        robot_round_trips=protocol.parameters.robot_round_trips,
+        v_max_mps=protocol.parameters.v_max_mps,
+    )
+
+
 def statistics_of_frames(
-    frames: StudyFrames, *, filters: dict[str, Any] | None = None
+    frames: StudyFrames,
+    *,
+    filters: dict[str, Any] | None = None,
+    protocol: Protocol | None = None,
 ) -> dict[str, Any]:
-    """:func:`analysis.statistics.study_statistics` of loaded frames, plus the study's facts."""
+    """:func:`analysis.statistics.study_statistics` of loaded frames, plus the study's facts.
+
+    With the study's ``protocol``, times shorter than its task allows are flagged.
+    """
     result = study_statistics(
         frames.answers,
         frames.responses,
@@ -156,6 +175,8 @@ def statistics_of_frames(
         condition_order=_condition_order(frames),
         synthetic=frames.synthetic,
         min_seconds_per_item=MIN_SECONDS_PER_ITEM,
+        minimum_times=task_minimum_times(protocol) if protocol is not None else None,
+        robot_baselines=frames.robot_baselines,
     )
     result["protocol_sha256"] = frames.protocol_sha256
     result["filters"] = filters or {
@@ -201,7 +222,8 @@ def _filtered_statistics(
 ) -> tuple[dict[str, Any], StudyFrames]:
     """The statistics of the filtered frames, and those frames (the report draws their trials)."""
     frames, account = filter_frames(load_study_frames(session, study), **filters)
-    return {"study": study.slug, **statistics_of_frames(frames, filters=account)}, frames
+    statistics = statistics_of_frames(frames, filters=account, protocol=study_protocol(study))
+    return {"study": study.slug, **statistics}, frames
 
 
 def render_statistics(

@@ -11,7 +11,8 @@
   const PLOT_CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
   // Events after which the numbers can differ.
   const CHANGES = new Set([
-    "session.questionnaire_submitted", "trial.completed", "trial.aborted", "robot.summary",
+    "session.questionnaire_submitted", "trial.completed", "trial.aborted", "trial.corrected",
+    "robot.summary",
     "participant.withdrawn", "session.aborted",
   ]);
 
@@ -42,6 +43,9 @@
     ];
     const flagged = Object.values(view.quality_counts || {}).reduce((a, b) => a + b, 0);
     if (flagged) parts.push(`${flagged} data-quality flag${flagged === 1 ? "" : "s"}`);
+    // Numbers from too small a sample are said here too, not only beside the number.
+    const caveats = (view.caveats || []).length;
+    if (caveats) parts.push(`${caveats} small-sample caveat${caveats === 1 ? "" : "s"}`);
     const when = new Date(view.generated_at).toLocaleTimeString();
     return `${parts.join(" · ")} · ${view.stale ? `as of ${when}, updating…` : `updated ${when}`}`;
   }
@@ -59,16 +63,21 @@
     Plotly.react(node, figure.data, layout, PLOT_CONFIG);
   }
 
-  function render(view) {
+  let shown = null;  // the view on screen
+
+  function render(view, asked) {
+    // Numbers for other filters than the ones now chosen are as stale as those of older data.
+    const stale = Boolean(view.stale) || asked !== filters().toString();
+    shown = view;
     for (const node of root.querySelectorAll("[data-table]")) {
       const html = view.tables[node.dataset.table];
       if (html !== undefined && node.innerHTML !== html) node.innerHTML = html;
     }
     for (const node of root.querySelectorAll("[data-figure]")) drawFigure(node, view.figures[node.dataset.figure]);
-    document.getElementById("results-summary").textContent = summary(view);
+    document.getElementById("results-summary").textContent = summary({ ...view, stale });
     document.getElementById("synthetic-banner").hidden = !view.synthetic;
     root.dataset.updates = String(Number(root.dataset.updates) + 1);
-    root.dataset.stale = String(Boolean(view.stale));
+    root.dataset.stale = String(stale);
     root.dataset.participants = String(view.n.participants);
     root.dataset.responses = String(view.n.responses);
     root.dataset.trialsCompleted = String(view.n.trials_completed);
@@ -81,11 +90,12 @@
     loading = true;
     root.setAttribute("aria-busy", "true");
     const params = filters();
+    const asked = params.toString();
     updateDownloads(params);
     params.set("allow_stale", "true");
     try {
       const view = await api("GET", `${base}/results?${params}`);
-      render(view);
+      render(view, asked);
       // The previous numbers, shown at once; the new ones are being computed: ask again.
       if (view.stale) setTimeout(load, 1000);
     } catch (error) {
@@ -103,7 +113,15 @@
     document.getElementById("live-text").textContent = open ? "live" : "reconnecting…";
   }
 
-  form.addEventListener("change", load);
+  // A filter change asks for numbers not computed yet (seconds for a large study): until they
+  // arrive, the ones on screen are marked as updating at once, as after a data change.
+  function markUpdating() {
+    root.dataset.stale = "true";
+    root.setAttribute("aria-busy", "true");
+    if (shown) document.getElementById("results-summary").textContent = summary({ ...shown, stale: true });
+  }
+
+  form.addEventListener("change", () => { markUpdating(); load(); });
   form.addEventListener("submit", (event) => { event.preventDefault(); load(); });
   const soon = hcbenchLive.debounced(load, 250);
   const stream = hcbenchLive.listen(`${base}/events`, (type) => { if (CHANGES.has(type)) soon(); }, setLive);

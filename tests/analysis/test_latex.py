@@ -8,12 +8,18 @@ from analysis.latex import to_latex
 from tests.analysis.factories import rows_by
 
 
-def test_latex_has_four_booktabs_tables_with_consistent_rows(result):
+def test_latex_has_five_booktabs_tables_with_consistent_rows(result):
     latex = to_latex(result)
     tables = re.findall(r"\\begin\{table\}.*?\\end\{table\}", latex, flags=re.S)
-    assert len(tables) == 4
+    assert len(tables) == 5
     labels = [re.search(r"\\label\{([^}]*)\}", t).group(1) for t in tables]
-    assert labels == ["tab:anova", "tab:rm-anova", "tab:descriptives", "tab:correlations"]
+    assert labels == [
+        "tab:reliability",
+        "tab:anova",
+        "tab:rm-anova",
+        "tab:descriptives",
+        "tab:correlations",
+    ]
     for table in tables:
         assert table.count(r"\toprule") == table.count(r"\bottomrule") == 1
         align = re.search(r"\\begin\{tabular\}\{([lr]+)\}", table).group(1)
@@ -55,4 +61,4 @@ def test_latex_escapes_names():
     }  # fmt: skip
     latex = to_latex(fake)
     assert r"A\_1 & B\&C" in latex and r"Mood score & 1.000" in latex
-    assert "0.50 & --" in latex
+    assert "0.50$_{n=1}$ & --" in latex  # each Table II cell says its n

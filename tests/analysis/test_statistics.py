@@ -150,6 +150,11 @@ def test_quality_flags_find_the_planted_problems(result, study):
         "fast_response": 1,
         "aborted_trial": 1,
         "missing_robot_metrics": 1,
+        # Checks of values (and, with the protocol's minimum times, of times): none planted.
+        "metric_out_of_range": 0,
+        "implausible_time": 0,
+        "implausible_baseline": 0,
+        "implausible_robot_baseline": 0,
     }
     aborted = study.trials.loc[study.trials["status"] == "aborted", "trial_id"].iat[0]
     flagged = {(f["kind"], f["entity"]) for f in result["quality"]["flags"]}

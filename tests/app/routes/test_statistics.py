@@ -56,7 +56,7 @@ def test_html_report_is_self_contained(
     assert "default-src 'none'" in csp and "connect-src" not in csp
 
 
-def test_latex_has_the_four_tables(
+def test_latex_has_the_five_tables(
     client: TestClient, db: Session, viewer_headers: dict[str, str]
 ) -> None:
     data = factories.make_small_study(db)
@@ -64,8 +64,9 @@ def test_latex_has_the_four_tables(
         f"/api/studies/{data.study.slug}/statistics?format=latex", headers=viewer_headers
     )
     assert response.status_code == 200
-    assert response.text.count(r"\begin{table}") == 4
+    assert response.text.count(r"\begin{table}") == 5  # reliability, Tables I-III, rm-ANOVA
     assert r"\label{tab:descriptives}" in response.text
+    assert r"\label{tab:reliability}" in response.text
 
 
 def test_errors_say_what_to_do(
