@@ -278,12 +278,16 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
 
     from app.logs import log_config
     from app.main import create_app
+    from app.services.tablets import pairing_address_warning
 
     if args.host:
         settings.host = args.host
     if args.port:
         settings.port = args.port
     print(f"hcbench {__version__} serving on http://{settings.host}:{settings.port}", flush=True)
+    # Said here too, before the first participant arrives: the console repeats it on pairing.
+    warning = pairing_address_warning(settings.resolved_public_url)
+    print(f"Tablets: {warning or 'open ' + settings.resolved_public_url + '/tablet'}", flush=True)
     # The statistics stack (pandas, pingouin, plotly) takes a second or two to import; do it
     # now, beside startup, rather than in the first results page a user opens.
     threading.Thread(target=_import_statistics, name="warm-up", daemon=True).start()

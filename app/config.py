@@ -52,7 +52,9 @@ class Settings(BaseSettings):
         default=30.0, gt=0, description="longest wait between attempts to open the Zenoh session"
     )
     robot_offline_after_s: float = Field(
-        default=10.0, gt=0, description="a robot silent for longer is shown offline"
+        default=10.0,
+        gt=0,
+        description="a robot without a liveliness token silent for longer is shown offline",
     )
     robot_telemetry_event_hz: float = Field(
         default=5.0, ge=0, description="live telemetry events per robot and second; 0: all"
@@ -90,9 +92,23 @@ class Settings(BaseSettings):
             return self.database_url
         return f"sqlite:///{self.data_dir / 'hcbench.sqlite3'}"
 
+    @field_validator("public_url")
+    @classmethod
+    def _public_url_is_an_address(cls, value: str) -> str:
+        # The tablet's QR code is made of it: refuse what no tablet could open.
+        if value and not value.startswith(("http://", "https://")):
+            raise ValueError(
+                "HCBENCH_PUBLIC_URL must be the address tablets open, starting with http:// or "
+                f"https:// (for example http://192.168.1.20:8000), not {value!r}"
+            )
+        return value
+
     @property
     def resolved_public_url(self) -> str:
-        return self.public_url or f"http://{self.host}:{self.port}"
+        if self.public_url:
+            return self.public_url
+        host = f"[{self.host}]" if ":" in self.host else self.host  # an IPv6 address
+        return f"http://{host}:{self.port}"
 
     def resolved_secret_key(self) -> str:
         """The signing key: the configured one, else one generated once and kept in DATA_DIR."""

@@ -37,7 +37,7 @@ from app.services.participants import get_participant
 from app.services.questionnaires import get_response
 from app.services.sessions import get_block, get_session, get_trial
 from app.services.studies import get_study
-from app.services.tablets import device_for_token
+from app.services.tablets import device_for_report, device_for_token
 from app.services.throttle import LoginThrottle
 from app.services.users import user_for_api_token
 
@@ -255,6 +255,18 @@ def get_tablet_device(
 
 
 TabletDep = Annotated[TabletDevice, Depends(get_tablet_device)]
+
+
+def get_reporting_tablet(
+    request: Request, session: SessionDep, signer: SignerDep, submitted: CsrfDep
+) -> TabletDevice:
+    """A tablet saying what it keeps undelivered: paired or unpaired, CSRF-checked."""
+    device = device_for_report(session, request.cookies.get(TABLET_COOKIE))
+    require_csrf(request, signer, submitted)
+    return device
+
+
+ReportingTabletDep = Annotated[TabletDevice, Depends(get_reporting_tablet)]
 
 
 @dataclass(frozen=True)

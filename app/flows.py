@@ -24,9 +24,14 @@ from app.models import (
     User,
 )
 from app.models.participant import ParticipantCreate
-from app.models.questionnaire import DraftSave, QuestionnaireDraft, ResponseSubmit
+from app.models.questionnaire import (
+    DraftSave,
+    HeldReport,
+    QuestionnaireDraft,
+    ResponseSubmit,
+)
 from app.models.robot import RobotSummaryPublic, SummaryAttach
-from app.models.session import MarkerCreate
+from app.models.session import HumanTimeCorrection, MarkerCreate
 from app.services import (
     participants as participant_service,
     questionnaires as questionnaire_service,
@@ -194,6 +199,30 @@ def start_trial(
     return trial
 
 
+def correct_human_time(
+    db: Session,
+    *,
+    events: EventPublisher,
+    study: Study,
+    trial: Trial,
+    correction: HumanTimeCorrection,
+    actor: User,
+) -> Trial:
+    """Enter or correct T^h_r; the live pages recompute what depends on it."""
+    trial = session_service.correct_human_time(
+        db, study=study, trial=trial, correction=correction, actor=actor
+    )
+    events.publish(
+        Event(
+            type="trial.corrected",
+            study=study.slug,
+            session_id=trial.session_id,
+            data={"trial_id": trial.id, "status": trial.status, "robot_id": trial.robot_id},
+        )
+    )
+    return trial
+
+
 def stop_trial(
     db: Session,
     *,
@@ -262,6 +291,19 @@ def unpair_session(
     assert visit.id is not None
     _visit_changed(events, study=study, session_id=visit.id, what="tablet_unpaired")
     return count
+
+
+def report_held(
+    db: Session, *, events: EventPublisher, device: TabletDevice, report: HeldReport
+) -> int:
+    """Keep what a tablet holds undelivered; the consoles of the visits it names redraw."""
+    changed = tablet_service.report_held(db, device=device, report=report)
+    for session_id in sorted(changed):
+        visit = db.get(StudySession, session_id)
+        study = db.get(Study, visit.study_id) if visit is not None else None
+        if study is not None:
+            _visit_changed(events, study=study, session_id=session_id, what="tablet_progress")
+    return len(device.held or [])
 
 
 def save_draft(

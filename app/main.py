@@ -8,6 +8,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
@@ -17,6 +18,7 @@ from app.errors import install_error_handlers
 from app.events import EventLog, LocalEventHub, RecordingRobotCommands
 from app.middleware import BodySizeLimitMiddleware, SecurityHeadersMiddleware
 from app.routes import include_routers
+from app.routes.vendor import swagger_ui_page
 from app.security import CookieSigner
 from app.services.health import HealthProbe
 from app.services.throttle import LoginThrottle
@@ -34,6 +36,20 @@ with `hcbench create-token USER`). Errors always answer `{"detail": "..."}`.
 
 def bus_disabled() -> dict[str, object]:
     return {"ok": True, "state": "disabled", "hint": "set HCBENCH_ZENOH_ENABLED=true"}
+
+
+def add_api_docs(app: FastAPI) -> None:
+    """/docs: FastAPI's Swagger UI page, its script and styles served by this app (never a CDN).
+
+    ReDoc stays off (``redoc_url=None``): one docs page is one set of assets to keep offline.
+    The API has no OAuth2 flow, so Swagger UI needs no OAuth2 redirect page either.
+    """
+    openapi_url = app.openapi_url or "/openapi.json"
+    title = f"{app.title} - Swagger UI"
+
+    @app.get("/docs", include_in_schema=False)
+    def api_docs() -> HTMLResponse:
+        return swagger_ui_page(openapi_url=openapi_url, title=title)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -72,7 +88,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
-        docs_url="/docs",
+        docs_url=None,  # add_api_docs serves /docs with Swagger UI from this server
         redoc_url=None,
     )
     app.state.settings = settings
@@ -87,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.robot_commands = RecordingRobotCommands()
     install_error_handlers(app)
     include_routers(app)
+    add_api_docs(app)
     app.mount("/static", StaticFiles(directory=PROJECT_ROOT / "static"), name="static")
     app.add_middleware(
         BodySizeLimitMiddleware,

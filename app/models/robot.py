@@ -32,7 +32,9 @@ class Robot(SQLModel, table=True):
     robot_id: str = Field(sa_type=sa.String(64), unique=True, index=True)
     first_seen_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
     last_seen_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
-    # What the robot last sent: "summary", "telemetry" or "assignment" (a resynchronizing query).
+    # What the robot last sent: "summary", "telemetry" or "assignment" (a resynchronizing query);
+    # "alive" while its liveliness token exists (the bus confirms it every few seconds), and
+    # "disconnected" once the token went away (offline at once, see app/services/robots.py).
     last_channel: str = Field(default="", sa_type=sa.String(16))
 
 

@@ -7,7 +7,7 @@ from enum import StrEnum
 from typing import Literal
 
 import sqlalchemy as sa
-from pydantic import BaseModel, ConfigDict, Field as PydanticField
+from pydantic import BaseModel, ConfigDict, Field as PydanticField, field_validator
 from sqlmodel import Field, SQLModel
 
 from app.models.base import UTCDateTime
@@ -166,6 +166,27 @@ class TrialUpdate(BaseModel):
     invalid_reason: str | None = PydanticField(default=None, max_length=2000)
 
 
+class HumanTimeCorrection(BaseModel):
+    """The participant's task time of a finished trial, entered by hand (e.g. a stopwatch)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    # At most a day: a value in milliseconds typed into a seconds field should not pass.
+    human_time_s: float = PydanticField(
+        gt=0, le=86400, allow_inf_nan=False, description="seconds", examples=[41.3]
+    )
+    reason: str = PydanticField(
+        min_length=1, max_length=2000, examples=["stopwatch: Stop pressed late"]
+    )
+
+    @field_validator("reason")
+    @classmethod
+    def _reason_says_something(cls, reason: str) -> str:
+        if not reason.strip():
+            raise ValueError("say why the time is entered or corrected (it is kept in the audit)")
+        return reason.strip()
+
+
 class SessionNotes(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -204,6 +225,9 @@ class TrialPublic(BaseModel):
     started_at: datetime | None
     ended_at: datetime | None
     human_time_s: float | None
+    human_time_corrected: bool = PydanticField(
+        default=False, description="human_time_s was entered by hand (audited), not Start-Stop"
+    )
     abort_reason: str | None
     repeat_of_id: int | None
     valid: bool

@@ -21,6 +21,7 @@ from app.deps import (
 from app.errors import ERROR_RESPONSES
 from app.models import Study, Trial
 from app.models.session import (
+    HumanTimeCorrection,
     MarkerCreate,
     MarkerPublic,
     Reason,
@@ -42,7 +43,8 @@ class AbortResult(BaseModel):
 
 
 def _trial_view(db: Session, study: Study, trial: Trial) -> TrialPublic:
-    return session_service.trial_public(trial, conditions_by_id(db, study))
+    corrected = session_service.corrected_time_trials(db, [trial.id] if trial.id else [])
+    return session_service.trial_public(trial, conditions_by_id(db, study), corrected=corrected)
 
 
 @router.get("/sessions", summary="The study's visits")
@@ -167,6 +169,24 @@ def update_trial(
     db: SessionDep, user: ExperimenterUser, study: StudyDep, trial: TrialDep, body: TrialUpdate
 ) -> TrialPublic:
     trial = session_service.update_trial(db, study=study, trial=trial, update=body, actor=user)
+    return _trial_view(db, study, trial)
+
+
+@router.post(
+    "/trials/{trial_id}/human-time",
+    summary="Enter or correct the participant's task time of a completed trial (audited)",
+)
+def correct_human_time(
+    db: SessionDep,
+    events: EventsDep,
+    user: ExperimenterUser,
+    study: StudyDep,
+    trial: TrialDep,
+    body: HumanTimeCorrection,
+) -> TrialPublic:
+    trial = flows.correct_human_time(
+        db, events=events, study=study, trial=trial, correction=body, actor=user
+    )
     return _trial_view(db, study, trial)
 
 

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Body, Query
+from fastapi import APIRouter, Body, File, Form, Query, UploadFile
 from fastapi.responses import PlainTextResponse, Response
 
 from app.deps import MAX_ROW_ID, ExperimenterUser, SessionDep, StudyDep, ViewerUser
 from app.errors import ERROR_RESPONSES
 from app.models.audit import AuditEventPublic
 from app.models.study import StudyCreate, StudyPublic, StudyVersionCreate
+from app.models.types import Slug
 from app.services import (
     audit as audit_service,
     participants as participant_service,
@@ -29,6 +30,31 @@ def list_studies(db: SessionDep, _user: ViewerUser) -> list[StudyPublic]:
 
 @router.post("", status_code=201, summary="Create a study from a template or a protocol")
 def create_study(db: SessionDep, user: ExperimenterUser, body: StudyCreate) -> StudyPublic:
+    study = study_service.create_study(db, study_create=body, actor=user)
+    return study_service.study_public(db, study)
+
+
+@router.post(
+    "/from-file",
+    status_code=201,
+    summary="Create a study from an uploaded protocol file (JSON or YAML)",
+)
+def create_study_from_file(
+    db: SessionDep,
+    user: ExperimenterUser,
+    slug: Annotated[Slug, Form(examples=["carton-2026"])],
+    protocol: Annotated[
+        UploadFile,
+        File(description="a protocol document or export: .json, or .yaml/.yml (YAML)"),
+    ],
+    name: Annotated[
+        str | None, Form(min_length=1, max_length=200, description="default: the protocol's")
+    ] = None,
+) -> StudyPublic:
+    # One read past the limit, so an oversized file is refused rather than cut.
+    text = protocol.file.read(protocol_service.MAX_DOCUMENT_BYTES + 1)
+    document = protocol_service.parse_protocol_text(text, filename=protocol.filename or "")
+    body = StudyCreate(slug=slug, name=name, protocol=document.document())
     study = study_service.create_study(db, study_create=body, actor=user)
     return study_service.study_public(db, study)
 

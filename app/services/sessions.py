@@ -12,18 +12,21 @@ from typing import Any
 import sqlalchemy as sa
 from sqlmodel import Session, col, select
 
-from analysis import design
+from analysis import design, rcm
 from app.errors import Conflict, InvalidInput, NotFound
 from app.models import (
+    AuditEvent,
     BlockStatus,
     Condition,
     ConditionKind,
     Participant,
     ParticipantStatus,
+    RobotSummary,
     SessionBlock,
     SessionStatus,
     Study,
     StudySession,
+    SummaryStatus,
     Trial,
     TrialKind,
     TrialMarker,
@@ -33,6 +36,7 @@ from app.models import (
 from app.models.session import (
     BlockPublic,
     ConditionRef,
+    HumanTimeCorrection,
     MarkerCreate,
     MarkerPublic,
     NextAction,
@@ -42,8 +46,10 @@ from app.models.session import (
 )
 from app.services.audit import record_event
 from app.services.protocols import study_protocol
+from app.services.robot_summaries import effective_figures
 from app.services.studies import conditions_by_id, freeze_protocol
 from app.services.tablets import tablet_status
+from app.services.trial_inputs import gather_trial_inputs
 from hcbench_wire.clock import utcnow
 
 OPEN_SESSION_STATES = (SessionStatus.planned, SessionStatus.in_progress, SessionStatus.completed)
@@ -412,7 +418,13 @@ def _study_gives_questionnaires(study: Study) -> bool:
 
 
 def stop_trial(session: Session, *, study: Study, trial: Trial, actor: User | None) -> Trial:
-    """Stop a running trial; the participant's task time T^h_r is the start-stop interval."""
+    """Stop a running trial; the participant's task time T^h_r is the start-stop interval.
+
+    A robot-alone baseline run its summary already ended (app/services/robot_summaries.py)
+    comes back as it is: Stop pressed as the summary arrives is no mistake.
+    """
+    if trial.kind == TrialKind.robot_baseline and trial.status == TrialStatus.completed:
+        return trial
     if trial.status != TrialStatus.running:
         raise Conflict(f"Trial {trial.id} is {trial.status}; only a running trial can stop.")
     before = _trial_audit(trial)
@@ -576,6 +588,72 @@ def update_trial(
     return trial
 
 
+#: The audit action of a task time entered or corrected by hand.
+HUMAN_TIME_ACTION = "trial.human_time"
+
+
+def correct_human_time(
+    session: Session,
+    *,
+    study: Study,
+    trial: Trial,
+    correction: HumanTimeCorrection,
+    actor: User | None,
+) -> Trial:
+    """Enter or correct the participant's task time (T^h_r, or T^h of a baseline) by hand.
+
+    For a completed trial of a visit, e.g. from a stopwatch when Stop was pressed late. The
+    new value replaces ``human_time_s`` (the metrics read it from there); the audit event
+    keeps who, when, the value before, the value after and why.
+    """
+    if trial.kind == TrialKind.robot_baseline:
+        raise InvalidInput(
+            f"Trial {trial.id} is a robot-alone run: it has no participant, and its time T^r "
+            "comes from the robot's summary."
+        )
+    if trial.status != TrialStatus.completed:
+        hint = {
+            TrialStatus.planned: "it has not run yet",
+            TrialStatus.running: "stop it first, then enter the time",
+            TrialStatus.aborted: "aborted trials are not analysed; enter the time on its repeat",
+        }.get(TrialStatus(trial.status), "only a completed trial has a task time")
+        raise Conflict(f"Trial {trial.id} is {trial.status}: {hint}.")
+    if trial.human_time_s == correction.human_time_s:
+        raise Conflict(
+            f"Trial {trial.id}'s task time is already {correction.human_time_s:g} s; "
+            "nothing to correct."
+        )
+    before = {"human_time_s": trial.human_time_s}
+    trial.human_time_s = correction.human_time_s
+    session.add(trial)
+    record_event(
+        session,
+        actor=actor,
+        action=HUMAN_TIME_ACTION,
+        entity_type="trial",
+        entity_id=trial.id,
+        study_id=study.id,
+        before=before,
+        after={"human_time_s": trial.human_time_s, "reason": correction.reason},
+    )
+    session.commit()
+    return trial
+
+
+def corrected_time_trials(session: Session, trial_ids: list[int]) -> set[int]:
+    """Which of these trials have a task time entered by hand (an audit event says so)."""
+    if not trial_ids:
+        return set()
+    rows = session.exec(
+        select(AuditEvent.entity_id).where(
+            AuditEvent.action == HUMAN_TIME_ACTION,
+            AuditEvent.entity_type == "trial",
+            col(AuditEvent.entity_id).in_([str(i) for i in trial_ids]),
+        )
+    )
+    return {int(entity_id) for entity_id in rows}
+
+
 def override_block(
     session: Session, *, study: Study, block: SessionBlock, reason: str, actor: User | None
 ) -> SessionBlock:
@@ -698,11 +776,47 @@ def robot_baseline_trials(session: Session, study: Study) -> list[Trial]:
     return list(session.exec(query))
 
 
+def _robot_baseline_means(session: Session, study: Study) -> dict[tuple[str, str], Any]:
+    """(condition, scenario) -> T^r, D^r and runs behind them, exactly as the ratios use them."""
+    runs = gather_trial_inputs(session, study).robot_baselines
+    if runs.empty:
+        return {}
+    table = rcm.robot_baselines(runs)
+    return {
+        (row.condition, row.scenario): row
+        for row in table.itertuples(index=False)
+        if row.n_runs > 0
+    }
+
+
+def _summary_figures(session: Session, runs: list[Trial]) -> dict[int, dict[str, Any]]:
+    """Trial id -> the figures of the summary assigned to it (its own T^r and D^r)."""
+    ids = [run.id for run in runs]
+    if not ids:
+        return {}
+    query = select(RobotSummary).where(
+        col(RobotSummary.trial_id).in_(ids), RobotSummary.status == SummaryStatus.assigned
+    )
+    return {
+        summary.trial_id: {"summary_id": summary.id, **effective_figures(summary)}
+        for summary in session.exec(query)
+        if summary.trial_id is not None
+    }
+
+
 def baseline_overview(session: Session, study: Study) -> list[dict[str, Any]]:
-    """For every robot condition x scenario: runs planned, done and valid (what ratios use)."""
+    """For every robot condition x scenario: runs planned, done and valid, and T^r and D^r.
+
+    ``time_s`` and ``distance_m`` are what the robot ratios use: the mean of the robot's own
+    figures (from its summaries) over the valid completed runs, None while no such run has a
+    summary. ``run_figures`` lists every run with its own T^r and D^r (None until its summary
+    arrives), never the experimenter's start-stop interval.
+    """
     protocol = study_protocol(study)
     conditions = conditions_by_id(session, study)
     runs = robot_baseline_trials(session, study)
+    means = _robot_baseline_means(session, study)
+    figures = _summary_figures(session, runs)
     overview = []
     for condition in conditions.values():
         if condition.kind != ConditionKind.robot:
@@ -712,6 +826,7 @@ def baseline_overview(session: Session, study: Study) -> list[dict[str, Any]]:
                 r for r in runs if r.condition_id == condition.id and r.scenario == scenario.code
             ]
             valid = [r for r in mine if r.status == TrialStatus.completed and r.valid]
+            mean = means.get((condition.code, scenario.code))
             overview.append(
                 {
                     "condition": condition.code,
@@ -719,6 +834,19 @@ def baseline_overview(session: Session, study: Study) -> list[dict[str, Any]]:
                     "runs": len(mine),
                     "valid_runs": len(valid),
                     "done": bool(valid),
+                    "time_s": float(mean.baseline_time_s) if mean is not None else None,
+                    "distance_m": float(mean.baseline_distance_m) if mean is not None else None,
+                    "runs_with_summary": int(mean.n_runs) if mean is not None else 0,
+                    "run_figures": [
+                        {
+                            "trial_id": r.id,
+                            "status": r.status,
+                            "summary_id": figures.get(r.id or 0, {}).get("summary_id"),
+                            "time_s": figures.get(r.id or 0, {}).get("duration_s"),
+                            "distance_m": figures.get(r.id or 0, {}).get("path_length_m"),
+                        }
+                        for r in mine
+                    ],
                     "policy": "robot ratios use the mean of the valid completed runs",
                 }
             )
@@ -754,7 +882,9 @@ def trial_public(
     trial: Trial,
     conditions: dict[int, Condition],
     markers: dict[int, list[MarkerPublic]] | None = None,
+    corrected: set[int] | None = None,
 ) -> TrialPublic:
+    """The trial as the API shows it; ``corrected``: :func:`corrected_time_trials`."""
     assert trial.id is not None
     return TrialPublic(
         id=trial.id,
@@ -768,6 +898,7 @@ def trial_public(
         started_at=trial.started_at,
         ended_at=trial.ended_at,
         human_time_s=trial.human_time_s,
+        human_time_corrected=trial.id in (corrected or set()),
         abort_reason=trial.abort_reason,
         repeat_of_id=trial.repeat_of_id,
         valid=trial.valid,
@@ -838,6 +969,7 @@ def session_state(session: Session, *, study: Study, visit: StudySession) -> Ses
     trials = session_trials(session, visit)
     blocks = session_blocks(session, visit)
     markers = _markers_by_trial(session, trials)
+    corrected = corrected_time_trials(session, [t.id for t in trials if t.id is not None])
     gives = _study_gives_questionnaires(study)
     block_views = []
     for block in blocks:
@@ -856,7 +988,9 @@ def session_state(session: Session, *, study: Study, visit: StudySession) -> Ses
                 override_reason=block.override_reason,
                 questionnaire=_questionnaire_state(block, gives),
                 trials=[
-                    trial_public(t, conditions, markers) for t in trials if t.block_id == block.id
+                    trial_public(t, conditions, markers, corrected)
+                    for t in trials
+                    if t.block_id == block.id
                 ],
             )
         )
@@ -873,7 +1007,7 @@ def session_state(session: Session, *, study: Study, visit: StudySession) -> Ses
         notes=visit.notes,
         protocol_sha256=study.protocol_hash,
         baselines=[
-            trial_public(t, conditions, markers)
+            trial_public(t, conditions, markers, corrected)
             for t in trials
             if t.kind == TrialKind.human_baseline
         ],

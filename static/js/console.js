@@ -47,7 +47,12 @@
     },
       el("span", { class: "trial-name", text: trialLabel(trial) }),
       el("span", { class: `badge status-${trial.status}`, text: STATUS_LABEL[trial.status] || trial.status }),
-      trial.human_time_s !== null ? el("span", { class: "muted", text: `${trial.human_time_s.toFixed(1)} s` }) : null,
+      trial.human_time_s !== null ? el("span", { class: "muted", "data-time": trial.id,
+        text: `${trial.human_time_s.toFixed(1)} s${trial.human_time_corrected ? " (entered by hand)" : ""}` }) : null,
+      // The participant's time of a finished trial can be typed in (a stopwatch), audited.
+      !readonly && trial.status === "completed" && trial.kind !== "robot_baseline"
+        ? el("button", { type: "button", class: "small", "data-correct-time": trial.id,
+                         text: trial.human_time_s === null ? "Enter time" : "Correct time" }) : null,
       trial.abort_reason ? el("span", { class: "muted small", text: `aborted: ${trial.abort_reason}` }) : null,
       trial.markers.length ? el("span", { class: "muted small", text: `${trial.markers.length} marker(s)` }) : null,
     );
@@ -93,26 +98,26 @@
     $("override-form").hidden = readonly;
     if (waiting) $("questionnaire-text").textContent =
       `The participant answers the questionnaire for block ${waiting.block_index + 1} on the tablet. The next block starts once it is submitted.`;
-    if (document.activeElement !== $("session-notes")) $("session-notes").value = state.notes;
+    const notes = $("session-notes");  // the editor; a viewer's page has the text only
+    if (notes && document.activeElement !== notes) notes.value = state.notes;
+    if ($("session-notes-text")) $("session-notes-text").textContent = state.notes || "No notes yet.";
     $("abort-session").hidden = readonly || ["completed", "aborted"].includes(state.status);
   }
 
   function renderTablet() {
     const tablet = state.tablet;
     if (!tablet) return;
-    let text;
-    if (!tablet.paired) text = "No tablet paired.";
-    else {
-      const waiting = state.next_action.kind === "await_questionnaire";
-      const progress = tablet.progress;
-      if (waiting && progress && progress.block_id === state.next_action.block_id)
-        text = `Answering ${progress.answered}/${progress.total}`;
-      else if (waiting) text = "Questionnaire shown, no answer yet";
-      else text = "Waiting screen";
+    // The server says what the tablet shows (it knows the visit, the draft and the devices).
+    let text = tablet.summary || (tablet.paired ? "Paired" : "No tablet paired.");
+    if (tablet.paired) {
       const seen = tablet.last_seen_at ? new Date(tablet.last_seen_at).toLocaleTimeString() : "never";
       text += ` · ${tablet.devices} tablet(s), last seen ${seen}`;
     }
     $("tablet-status").textContent = text;
+    const held = tablet.held || [];
+    $("tablet-held").replaceChildren(...held.map((h) =>
+      el("li", { text: `${h.text} (reported ${new Date(h.reported_at).toLocaleTimeString()})` })));
+    $("tablet-held").hidden = !held.length;
     $("unpair-tablet").hidden = readonly || !tablet.paired;
     $("pair-tablet").hidden = readonly || ["completed", "aborted"].includes(state.status);
     if (tablet.paired && !tablet.pending_code) $("pairing").hidden = true;
@@ -134,7 +139,9 @@
       if (robot) {
         text = `${robotId}: ${robot.online ? "online" : "offline"}`;
         if (robot.current_trial) text += ` · running trial ${robot.current_trial.trial_id} (start sent)`;
+        else if (robot.online && robot.last_channel === "alive") text += " · connected, idle";
         else if (robot.last_seen_at) text += ` · last seen ${new Date(robot.last_seen_at).toLocaleTimeString()}`;
+        if (!robot.online && robot.last_channel === "disconnected") text += " (disconnected)";
       }
       const status = $("robot-status");
       status.textContent = text;
@@ -156,7 +163,8 @@
     try {
       const result = await api("GET", `${base}/trials/${latest.id}/metrics`);
       if (!result.summary_id) return;  // no summary yet: keep showing the previous run
-      const key = `${latest.id}:${result.summary_id}`;
+      // The metrics, not just the summary, make the key: Stop fills in R_extra_h (T^h_r) later.
+      const key = `${latest.id}:${result.summary_id}:${JSON.stringify(result.metrics)}`;
       if (key === lastRunShown) return;
       lastRunShown = key;
       $("last-run-trial").textContent = `trial ${latest.id} · ${trialLabel(latest)}`;
@@ -222,10 +230,35 @@
     }
   }
 
+  // A robot trial started while its robot is offline needs a yes: the start command cannot
+  // reach the robot, which picks the trial up from its assignment when it connects. (With the
+  // bus switched off, HCBENCH_ZENOH_ENABLED=false, no robot ever connects: nothing to ask.)
+  async function robotIsAwaited(id) {
+    try {
+      const bus = ((await (await fetch("/healthz", { headers: { Accept: "application/json" } })).json()).bus) || {};
+      if (bus.state === "disabled") return false;
+      const robot = (await api("GET", "/api/robots")).find((r) => r.robot_id === id);
+      return !(robot && robot.online);
+    } catch (_error) {
+      return false;  // status unknown: start as asked; the API still checks the rules
+    }
+  }
+  async function startTrial(trialId) {
+    if (busy) return;
+    const trial = findTrial(trialId);
+    if (trial && trial.robot_id && await robotIsAwaited(trial.robot_id)) {
+      const question = `${trial.robot_id} is offline. If you start now, the trial's clock starts now, `
+        + `but the start command cannot reach ${trial.robot_id}: it picks the trial up from its `
+        + "assignment when it connects. Start anyway?";
+      if (!confirm(question)) return;
+    }
+    act("POST", `${base}/trials/${trialId}/start`);
+  }
+
   $("primary-action").addEventListener("click", () => {
     const next = state.next_action;
     if (next.kind === "start_session") act("POST", `${base}/sessions/${sessionId}/start`);
-    else if (next.kind === "start_trial") act("POST", `${base}/trials/${next.trial_id}/start`);
+    else if (next.kind === "start_trial") startTrial(next.trial_id);
     else if (next.kind === "stop_trial") act("POST", `${base}/trials/${next.trial_id}/stop`);
   });
   $("abort-action").addEventListener("click", () => { $("abort-form").hidden = false; $("abort-reason").focus(); });
@@ -244,6 +277,37 @@
     $("marker-note").value = "";
     act("POST", `${base}/trials/${state.next_action.trial_id}/markers`, { kind: button.dataset.marker, note });
   });
+  // Task time by hand: seconds ("41.3") or minutes:seconds ("0:41.3"), with a reason.
+  function parseSeconds(text) {
+    const parts = text.trim().replace(",", ".").split(":");
+    if (parts.length > 2 || parts.some((p) => !/^\d+(\.\d*)?$|^\.\d+$/.test(p))) return null;
+    const seconds = parts.length === 2 ? Number(parts[0]) * 60 + Number(parts[1]) : Number(parts[0]);
+    return seconds > 0 ? seconds : null;
+  }
+  $("plan").addEventListener("click", (event) => {
+    const button = event.target.closest("button[data-correct-time]");
+    if (!button) return;
+    const trial = findTrial(Number(button.dataset.correctTime));
+    const form = $("time-form");
+    form.dataset.trial = trial.id;
+    $("time-trial").textContent = `${trialLabel(trial)}: now ${trial.human_time_s === null ? "no time" : `${trial.human_time_s.toFixed(2)} s`}`;
+    $("time-value").value = "";
+    $("time-reason").value = "";
+    form.hidden = false;
+    $("time-value").focus();
+  });
+  $("time-form").addEventListener("submit", (event) => {
+    event.preventDefault();
+    const seconds = parseSeconds($("time-value").value);
+    if (seconds === null) {
+      showError(new Error("Enter the task time in seconds (41.3) or minutes:seconds (0:41.3)."));
+      return;
+    }
+    $("time-form").hidden = true;
+    act("POST", `${base}/trials/${$("time-form").dataset.trial}/human-time`,
+      { human_time_s: seconds, reason: $("time-reason").value.trim() });
+  });
+  $("time-form").querySelector("[data-cancel]").addEventListener("click", () => { $("time-form").hidden = true; });
   $("override-form").addEventListener("submit", (event) => {
     event.preventDefault();
     const reason = $("override-reason").value.trim();
@@ -256,13 +320,15 @@
       $("pairing-code").textContent = pairing.code;
       $("pairing-url").textContent = pairing.url;
       $("pairing-qr").innerHTML = pairing.qr_svg;  // SVG made by this server
+      $("pairing-warning").textContent = pairing.address_warning || "";
+      $("pairing-warning").hidden = !pairing.address_warning;
       $("pairing").hidden = false;
     } catch (error) {
       showError(error);
     }
   });
   $("unpair-tablet").addEventListener("click", () => act("DELETE", `${base}/sessions/${sessionId}/tablet`));
-  $("save-notes").addEventListener("click", () =>
+  $("save-notes")?.addEventListener("click", () =>
     act("PUT", `${base}/sessions/${sessionId}/notes`, { notes: $("session-notes").value }));
   $("abort-session").addEventListener("click", () => {
     const reason = prompt("Why abort the whole visit? (kept in the record)");

@@ -10,7 +10,7 @@ const hcbenchLive = (() => {
     "session.started", "session.aborted", "session.block_overridden",
     "session.tablet_paired", "session.tablet_unpaired", "session.tablet_progress",
     "session.questionnaire_submitted", "trial.planned", "trial.running", "trial.completed",
-    "trial.aborted", "robot.summary", "robot.status",
+    "trial.aborted", "trial.corrected", "robot.summary", "robot.status",
   ];
 
   // Calls onEvent(type, data) for each event; EventSource reconnects by itself and resumes

@@ -39,7 +39,6 @@ TABLET = frozenset({"tablet"})
 POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("GET", "/openapi.json"): PUBLIC,
     ("GET", "/docs"): PUBLIC,
-    ("GET", "/docs/oauth2-redirect"): PUBLIC,
     ("GET", "/healthz"): PUBLIC,
     ("GET", "/api/version"): PUBLIC,
     ("GET", "/login"): PUBLIC,
@@ -53,6 +52,7 @@ POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("POST", "/api/users"): ADMIN,
     ("GET", "/api/studies"): VIEWER,
     ("POST", "/api/studies"): EXPERIMENTER,
+    ("POST", "/api/studies/from-file"): EXPERIMENTER,
     ("GET", "/api/studies/{slug}"): VIEWER,
     ("GET", "/api/studies/{slug}/protocol"): VIEWER,
     ("PUT", "/api/studies/{slug}/protocol"): EXPERIMENTER,
@@ -78,6 +78,7 @@ POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("POST", "/api/studies/{slug}/trials/{trial_id}/stop"): EXPERIMENTER,
     ("POST", "/api/studies/{slug}/trials/{trial_id}/abort"): EXPERIMENTER,
     ("POST", "/api/studies/{slug}/trials/{trial_id}/markers"): EXPERIMENTER,
+    ("POST", "/api/studies/{slug}/trials/{trial_id}/human-time"): EXPERIMENTER,
     ("PATCH", "/api/studies/{slug}/trials/{trial_id}"): EXPERIMENTER,
     ("GET", "/api/studies/{slug}/trials/{trial_id}"): VIEWER,
     ("POST", "/api/studies/{slug}/blocks/{block_id}/override"): EXPERIMENTER,
@@ -96,6 +97,8 @@ POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("GET", "/api/tablet/events"): TABLET,
     ("PUT", "/api/tablet/drafts/{block_id}/{instrument}"): TABLET,
     ("POST", "/api/tablet/responses"): TABLET,
+    # An unpaired tablet may still say what it keeps (never deliver it): see test_tablet_pairing_*.
+    ("PUT", "/api/tablet/held"): TABLET,
     ("GET", "/api/studies/{slug}/events"): VIEWER,
     ("GET", "/api/studies/{slug}/sessions/{session_id}/events"): VIEWER,
     ("GET", "/tablet"): PUBLIC,
@@ -118,6 +121,8 @@ POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("GET", "/api/studies/{slug}/results"): VIEWER,
     # plotly.js, from the plotly package: a static asset like /static.
     ("GET", "/vendor/plotly.min.js"): PUBLIC,
+    # Swagger UI's script and styles for /docs, from the swagger-ui-bundle-v2 package.
+    ("GET", "/vendor/swagger-ui/{name}"): PUBLIC,
     ("GET", "/account"): SIGNED_IN,
     ("POST", "/account/tokens"): SIGNED_IN,
     ("POST", "/account/tokens/{token_id}/revoke"): SIGNED_IN,

@@ -67,7 +67,7 @@ def test_duplicate_slug_is_a_409_with_a_reason(
 @pytest.mark.parametrize(
     ("change", "expected"),
     [
-        ({"slug": "Bad Slug"}, "slug: use 1-64 lowercase letters"),
+        ({"slug": "Bad Slug"}, "slug: use 2-64 lowercase letters"),
         ({"name": ""}, "name: String should have at least 1 character"),
         ({"target_participants": 0}, "target_participants"),
         ({"conditions": [{"code": "1X", "label": "x"}]}, "conditions.0.code: use 1-16 letters"),
