@@ -1,7 +1,7 @@
 """The server's Zenoh session: retrying until it opens, and what /healthz says about it.
 
-The configuration itself (discovery off, only the given endpoints) is the wire package's
-:mod:`hcbench_wire.zenoh_config`, shared with robots.
+The configuration itself (multicast scouting and gossip off, only the given endpoints) is the
+wire package's :mod:`hcbench_wire.zenoh_config`, shared with robots.
 """
 
 from __future__ import annotations
