@@ -1,16 +1,22 @@
 """Questionnaires of a visit: what is due, drafts saved at every tap, submissions, corrections.
 
 Never lose an answer: a submission carries the tablet's client id, so a retried or
-double-tapped submit finds the stored response instead of making a second one; the response
+double-tapped submit finds the stored response instead of making a second one. A resend is a
+retry only when its content is the same (a canonical SHA-256, as for robot summaries): the
+same client id with other answers is a conflict that says what differs, never an
+acknowledgement of answers that were not stored. The response
 and all its answers are written in one transaction, or nothing is; a submitted response is
 immutable and corrections are kept beside the original value.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import random
 import secrets
 import uuid
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -294,6 +300,132 @@ def save_draft(
     return draft
 
 
+@dataclass(frozen=True)
+class SubmittedContent:
+    """What a submission asks to store, in the form its hash is taken of.
+
+    The content is what the participant answered and the response keeps: the instrument
+    (with its version), the language it was shown in, each item's value and answer time, and
+    the total time. The item order seed is left out: the server's draft decides the order.
+    """
+
+    instrument: str
+    language: str
+    answers: dict[str, tuple[int, int | None]]  # item -> (value, time_ms)
+    total_time_s: float | None
+
+    def sha256(self) -> str:
+        return content_sha256(
+            self.instrument,
+            self.language,
+            ((item, value, time_ms) for item, (value, time_ms) in self.answers.items()),
+            self.total_time_s,
+        )
+
+
+def content_sha256(
+    instrument: str,
+    language: str,
+    answers: Iterable[tuple[str, int, int | None]],
+    total_time_s: float | None,
+) -> str:
+    """SHA-256 of a response's content in canonical JSON (sorted items, no whitespace).
+
+    Stored in ``responses.content_sha256``: changing this form needs a migration that
+    recomputes the column (migration 0007 holds a frozen copy of it).
+    """
+    canonical = json.dumps(
+        {
+            "instrument": instrument,
+            "language": language,
+            "answers": sorted([item, value, time_ms] for item, value, time_ms in answers),
+            "total_time_s": None if total_time_s is None else float(total_time_s),
+        },
+        sort_keys=True,
+        separators=(",", ":"),
+    )
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def _submitted_content(submission: ResponseSubmit, instrument: StudyInstrument) -> SubmittedContent:
+    return SubmittedContent(
+        instrument=instrument.key,
+        language=submission.language or instrument.use.language,
+        # A repeated item is refused later; here the last copy stands, as it would be compared.
+        answers={a.item: (a.value, a.time_ms) for a in submission.answers},
+        total_time_s=submission.total_time_s,
+    )
+
+
+def _stored_content(session: Session, response: Response) -> SubmittedContent:
+    answers = session.exec(select(Answer).where(Answer.response_id == response.id))
+    return SubmittedContent(
+        instrument=response.instrument,
+        language=response.language,
+        answers={a.item: (a.value, a.item_time_ms) for a in answers},  # original values
+        total_time_s=response.total_time_s,
+    )
+
+
+def _items(names: Iterable[str]) -> str:
+    return ", ".join(sorted(names))
+
+
+def _seconds(value: float | None) -> str:
+    return "none" if value is None else f"{value:g} s"
+
+
+def _differences(stored: SubmittedContent, sent: SubmittedContent) -> list[str]:
+    """What differs between a stored response and a resend of it, in words."""
+    parts = []
+    if sent.instrument != stored.instrument:
+        parts.append(f"the instrument ({sent.instrument}, stored: {stored.instrument})")
+    if sent.language != stored.language:
+        parts.append(f"the language ({sent.language}, stored: {stored.language})")
+    missing = set(stored.answers) - set(sent.answers)
+    if missing:
+        parts.append(f"items {_items(missing)} are missing from this submission")
+    extra = set(sent.answers) - set(stored.answers)
+    if extra:
+        parts.append(f"items {_items(extra)} are not in the stored response")
+    common = set(stored.answers) & set(sent.answers)
+    values = {i for i in common if sent.answers[i][0] != stored.answers[i][0]}
+    if values and values == set(stored.answers):
+        parts.append(f"the answers to all {len(values)} items differ")
+    elif values:
+        parts.append(f"the answers to items {_items(values)} differ")
+    times = {i for i in common - values if sent.answers[i][1] != stored.answers[i][1]}
+    if times:
+        parts.append(f"the answer times of items {_items(times)} differ")
+    if sent.total_time_s != stored.total_time_s:
+        parts.append(
+            f"the total time differs ({_seconds(sent.total_time_s)}, "
+            f"stored: {_seconds(stored.total_time_s)})"
+        )
+    return parts or ["the content differs"]
+
+
+def _retry_of(session: Session, stored: Response, sent: SubmittedContent) -> Response:
+    """``stored`` when ``sent`` is the same content (a retry); otherwise a Conflict that says
+    what differs. Nothing is written either way."""
+    stored_hash = stored.content_sha256
+    content = None
+    if stored_hash is None:  # written in bulk (demo, import): hash what it stores
+        content = _stored_content(session, stored)
+        stored_hash = content.sha256()
+    if stored_hash == sent.sha256():
+        return stored
+    content = content or _stored_content(session, stored)
+    when = stored.submitted_at.strftime("%Y-%m-%d %H:%M:%S UTC")
+    raise Conflict(
+        f"Not stored: this questionnaire (client id {stored.client_id}) was already submitted "
+        f"with other content; compared with the stored response of {when} (response "
+        f"{stored.id}), " + "; ".join(_differences(content, sent)) + ". The stored answers "
+        "stand and nothing was changed: ask the participant which answers are right; the "
+        "experimenter can correct the stored response (the original is kept)."
+    )
+
+
 def _existing_by_client_id(session: Session, client_id: str) -> Response | None:
     return session.exec(select(Response).where(Response.client_id == client_id)).first()
 
@@ -319,7 +451,11 @@ def submit_response(
     device: TabletDevice | None = None,
     entered_by: User | None = None,
 ) -> tuple[Response, bool]:
-    """Store a questionnaire; returns (response, created). A retry returns the stored one."""
+    """Store a questionnaire; returns (response, created).
+
+    A retry (same client id, same content) returns the stored one; the same client id with
+    other content is a Conflict naming what differs, and nothing is written.
+    """
     try:
         client_id = submission.normalized_client_id()
     except ValueError as exc:
@@ -330,14 +466,16 @@ def submit_response(
             submission.instrument + "/"
         ):
             raise Conflict("This client_id was already used for another questionnaire.")
-        return existing, False
+        instrument = _instrument_for(study, submission.instrument, submission.version)
+        return _retry_of(session, existing, _submitted_content(submission, instrument)), False
 
     block = _block_of_visit(session, visit, submission.block_id)
     instrument = _instrument_for(study, submission.instrument, submission.version)
+    content = _submitted_content(submission, instrument)
     overridden = block.status == BlockStatus.completed and block.override_reason
     if block.status != BlockStatus.awaiting_questionnaire and not overridden:
         if (stored := _stored_meanwhile(session, client_id, submission)) is not None:
-            return stored, False
+            return _retry_of(session, stored, content), False
         raise Conflict(
             f"The questionnaire of block {block.block_index + 1} is not due "
             f"(block is {block.status})."
@@ -347,7 +485,7 @@ def submit_response(
     ).first()
     if already is not None:
         if (stored := _stored_meanwhile(session, client_id, submission)) is not None:
-            return stored, False
+            return _retry_of(session, stored, content), False
         raise Conflict(
             f"Block {block.block_index + 1} already has its {instrument.key} answers "
             f"(response {already.id}); they cannot be submitted twice."
@@ -379,16 +517,18 @@ def submit_response(
         source="paper" if entered_by is not None else "tablet",
         device_id=device.id if device else None,
         entered_by_id=entered_by.id if entered_by else None,
+        content_sha256=content.sha256(),
     )
     session.add(response)
     try:
         session.flush()
     except sa.exc.IntegrityError:
-        # A double tap raced this one to the insert: the first one won, return it.
+        # A double tap (or a second tablet of the visit, which shares the draft's client id)
+        # raced this one to the insert: the first one won; this is a retry only if the same.
         session.rollback()
         winner = _existing_by_client_id(session, client_id)
         if winner is not None:
-            return winner, False
+            return _retry_of(session, winner, content), False
         raise Conflict(
             "This questionnaire was submitted at the same moment from elsewhere."
         ) from None

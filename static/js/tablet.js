@@ -32,6 +32,7 @@
       queued: "They will be sent as soon as the connection is back; nothing else to do.",
       sending: "Sending your answers…",
       problem: "Something needs the experimenter's attention: please call them.",
+      not_saved_title: "Your answers were not saved.",
       unpaired_title: "This tablet was unpaired; ask the experimenter.",
       unpaired_help: "The experimenter can pair it again with a new code from the console.",
       kept: (what) => `Your answers are kept on this tablet (${what}). They will be sent when the experimenter pairs it to this visit again.`,
@@ -52,6 +53,7 @@
       queued: "Elles seront envoyées dès le retour de la connexion ; vous n'avez rien à faire.",
       sending: "Envoi de vos réponses…",
       problem: "Un problème demande l'aide de l'expérimentateur : appelez-le.",
+      not_saved_title: "Vos réponses n'ont pas été enregistrées.",
       unpaired_title: "Cette tablette a été déconnectée ; adressez-vous à l'expérimentateur.",
       unpaired_help: "L'expérimentateur peut la reconnecter avec un nouveau code affiché sur son écran.",
       kept: (what) => `Vos réponses sont conservées sur cette tablette (${what}). Elles seront envoyées quand l'expérimentateur la reconnectera à cette visite.`,
@@ -76,6 +78,7 @@
   let pollTimer = null;
   let flushing = false;
   let thanksUntil = 0;
+  let refusal = null;      // why the server refused the last submission: shown until the next questionnaire
   let unpaired = false;    // the server said this tablet's token no longer opens its visit
 
   const load = (key, fallback) => {
@@ -224,6 +227,7 @@
   }
 
   function startQuestionnaire(q) {
+    refusal = null;  // the experimenter was called; the participant goes on with the next one
     // The client id is the questionnaire's own: a kept draft with it is this very one.
     const saved = load(DRAFTS, {})[q.client_id];
     current = q;
@@ -319,10 +323,30 @@
     forgetDraft(q.client_id);
     current = null;
     thanksUntil = Date.now() + 4000;
-    $("thanks-detail").textContent = t("sending");
-    show("thanks");
+    refusal = null;
+    showThanks(t("sending"));
     flushOutbox();
   });
+
+  // The thanks screen after Submit, or (refusal) the same screen saying nothing was saved.
+  function showThanks(detail) {
+    translatePage();
+    document.querySelector("#screen-thanks .check").hidden = false;
+    $("thanks-detail").removeAttribute("role");
+    $("thanks-detail").textContent = detail;
+    show("thanks");
+  }
+
+  function showRefusal(message) {
+    refusal = message;
+    translatePage();
+    const screen = $("screen-thanks");
+    screen.querySelector("h1").textContent = t("not_saved_title");
+    screen.querySelector(".check").hidden = true;
+    $("thanks-detail").textContent = `${t("problem")} ${message}`;
+    $("thanks-detail").setAttribute("role", "alert");
+    show("thanks");
+  }
 
   // --- sending, with retries ------------------------------------------------------------
 
@@ -359,17 +383,22 @@
             pending = load(OUTBOX, []).filter(ofThisVisit);
             continue;
           }
-          if (error.status !== 409) {
-            // Refused outright (422): keep it for the experimenter, say so, move on.
-            store(REFUSED, [...load(REFUSED, []), { submission, error: error.message }]);
-            $("thanks-detail").textContent = t("problem");
-          }
+          // Refused (409: this questionnaire was stored with other answers, or is not due;
+          // 422: invalid): these answers are NOT stored, and sending them again would be
+          // refused the same way. Keep them for the experimenter, say so, never "saved".
+          store(REFUSED, [...load(REFUSED, []), { submission, status: error.status, error: error.message }]);
+          store(OUTBOX, load(OUTBOX, []).filter((s) => s.client_id !== submission.client_id));
+          pending = load(OUTBOX, []).filter(ofThisVisit);
+          retryDelay = 1000;
+          setOffline(false);
+          showRefusal(error.message);
+          continue;
         }
         store(OUTBOX, load(OUTBOX, []).filter((s) => s.client_id !== submission.client_id));
         pending = load(OUTBOX, []).filter(ofThisVisit);
         retryDelay = 1000;
         setOffline(false);
-        $("thanks-detail").textContent = "";
+        if (refusal === null) $("thanks-detail").textContent = "";
       }
     } finally {
       flushing = false;
@@ -409,6 +438,7 @@
       return;
     }
     current = null;
+    if (refusal !== null) { showRefusal(refusal); return; }  // stays until the next questionnaire
     if (state.state === "finished" && !outbox.length) {
       translatePage();
       show("finished");
