@@ -9,6 +9,7 @@ from fastapi import APIRouter, Depends, Form, Request
 from fastapi.responses import RedirectResponse, Response
 
 from app.deps import (
+    ClientAddressDep,
     CurrentUser,
     LoginThrottleDep,
     OptionalUser,
@@ -53,23 +54,26 @@ def login(
     settings: SettingsDep,
     signer: SignerDep,
     throttle: LoginThrottleDep,
+    address: ClientAddressDep,
     _csrf: Annotated[None, Depends(require_csrf)],
     username: Annotated[str, Form(max_length=64)],
     password: Annotated[str, Form(max_length=1024)],
     next: Annotated[str, Form(max_length=2000)] = "/",
 ) -> Response:
-    address = request.client.host if request.client else "unknown"
     try:
+        # Checked before the password: a guess made while waiting is not even heard.
         throttle.check(username, address)
         user = user_service.authenticate(session, username=username, password=password)
     except TooManyAttempts as exc:
         context = {"next": safe_next(next), "error": exc.detail, "username": username}
-        return render(request, "login.html", context, status_code=429)
+        page = render(request, "login.html", context, status_code=429)
+        page.headers["Retry-After"] = str(exc.retry_after_s)
+        return page
     except NotAuthenticated as exc:
         throttle.failed(username, address)
         context = {"next": safe_next(next), "error": exc.detail, "username": username}
         return render(request, "login.html", context, status_code=401)
-    throttle.succeeded(username)
+    throttle.succeeded(username, address)
     response = RedirectResponse(safe_next(next), status_code=303)
     assert user.id is not None
     response.set_cookie(
