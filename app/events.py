@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import re
 import threading
 import uuid
 from collections import deque
@@ -29,6 +30,13 @@ RobotCommand = Literal["start", "stop", "abort"]
 
 TELEMETRY_TYPE = "robot.telemetry"
 EVENT_LOG_SIZE = 2000
+SAFE_FIELD = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
+"""What an event's type and id may be: they become `event:` and `id:` lines of an SSE stream,
+where a CR or LF would start a line (a forged frame) of its own."""
+
+
+def is_safe_field(value: object) -> bool:
+    return isinstance(value, str) and SAFE_FIELD.fullmatch(value) is not None
 
 
 @dataclass(frozen=True)
@@ -78,6 +86,10 @@ class LocalEventHub:
         return unsubscribe
 
     def publish(self, event: Event) -> None:
+        if not (is_safe_field(event.type) and is_safe_field(event.id)):
+            # Never handed on: its type or id could not be framed as one SSE event.
+            logger.warning("refused an event with an unsafe type or id: %r", event.type[:80])
+            return
         if not event.origin:
             event = replace(event, origin=self.origin)
         with self._lock:

@@ -102,7 +102,17 @@ class RobotBridge:
         )
         self.commands = ZenohRobotCommands(self.connection, self.keys, self.counters)
         self.event_relay = (
-            ZenohEventRelay(self.connection, events, settings.zenoh_prefix)
+            ZenohEventRelay(
+                self.connection,
+                events,
+                settings.zenoh_prefix,
+                key=settings.resolved_event_key(),
+                max_bytes=settings.event_max_bytes,
+                # The same budget and handoff as robot messages: the overload logic sees them.
+                budget=budget,
+                counters=self.counters,
+                handoff=self.handoff,
+            )
             if isinstance(events, LocalEventHub)
             else None
         )
@@ -120,7 +130,9 @@ class RobotBridge:
             ),
         ]
         if self.event_relay is not None:
-            self._declared.append(self.event_relay.declare(session))
+            relay_subscriber = self.event_relay.declare(session)
+            if relay_subscriber is not None:
+                self._declared.append(relay_subscriber)
 
     def _queue_dead_letter(self, letter: Any) -> None:
         if self._budget.take(len(letter.raw)):
@@ -215,6 +227,5 @@ class RobotBridge:
             )
         report["counters"] = self.counters.as_dict()
         if self.event_relay is not None:
-            relay = self.event_relay
-            report["live_events"] = {"sent": relay.sent, "received": relay.received}
+            report["live_events"] = self.event_relay.health()
         return report

@@ -96,6 +96,14 @@ class BusCounters:
     """Liveliness tokens whose key is not `{prefix}/robot/{robot_id}/alive` with a valid id."""
     commands_sent: int = 0
     commands_undelivered: int = 0
+    live_events_received: int = 0
+    """Samples on `{prefix}/events/**` from other peers (the relay of other instances)."""
+    live_events_relayed: int = 0
+    live_events_refused: int = 0
+    """Unsigned, wrongly signed, replayed or malformed: never handed to the dashboards."""
+    live_events_oversize: int = 0
+    live_events_dropped: int = 0
+    """Dropped unread: the shared byte budget was spent, or the event loop was behind."""
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -449,6 +457,7 @@ class LoadShedder:
             "queue_limit": self.queue_limit,
             "loop_pending": self._handoff.pending,
             "telemetry_shed": self._counters.telemetry_shed,
+            "live_events_dropped": self._counters.live_events_dropped,
             "episodes": self.episodes,
         }
 

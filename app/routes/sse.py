@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import contextmanager
@@ -28,7 +29,7 @@ from fastapi.responses import StreamingResponse
 from sqlmodel import Session
 from starlette.concurrency import run_in_threadpool
 
-from app.events import TELEMETRY_TYPE, Event, EventLog, LocalEventHub
+from app.events import TELEMETRY_TYPE, Event, EventLog, LocalEventHub, is_safe_field
 
 SSE_HEADERS = {"Cache-Control": "no-store", "X-Accel-Buffering": "no"}
 RETRY = "retry: 2000\n\n"  # how long a browser waits before it reconnects (ms)
@@ -38,12 +39,25 @@ TELEMETRY_MIN_INTERVAL_S = 0.1
 QUEUE_SIZE = 5000
 
 Wants = Callable[[Event], bool]
+UNSAFE_CHARACTERS = re.compile(r"[^A-Za-z0-9_.:-]")
+
+
+def sse_field(value: str) -> str:
+    """``value`` with every character outside the safe set replaced by ``_``.
+
+    The hub already refuses such event types and ids; this makes the framing safe on its own:
+    a CR or LF in a field can never start a line (a forged frame) of its own.
+    """
+    if is_safe_field(value):
+        return value
+    return UNSAFE_CHARACTERS.sub("_", value)[:64] or "_"
 
 
 def sse_message(event: str, data: Any, *, event_id: str | None = None) -> str:
-    """One server-sent event in wire format."""
-    head = f"id: {event_id}\n" if event_id else ""
-    return f"{head}event: {event}\ndata: {json.dumps(data, default=str)}\n\n"
+    """One server-sent event in wire format; ``data`` is JSON on one line."""
+    head = f"id: {sse_field(event_id)}\n" if event_id else ""
+    # json.dumps escapes every control character and non-ASCII one: never a line break.
+    return f"{head}event: {sse_field(event)}\ndata: {json.dumps(data, default=str)}\n\n"
 
 
 def event_message(event: Event) -> str:
