@@ -42,7 +42,9 @@ services:
       HCBENCH_ZENOH_MODE: client
       HCBENCH_ZENOH_CONNECT: tcp/zenoh:7447
       HCBENCH_ZENOH_LISTEN: ""
-      HCBENCH_COOKIE_SECURE: "false"
+      # The app is meant to face the network through the HTTPS reverse proxy (README): its
+      # cookies are Secure. Set HCBENCH_COOKIE_SECURE=false only to try it on plain HTTP.
+      HCBENCH_COOKIE_SECURE: ${HCBENCH_COOKIE_SECURE:-true}
     ports:
       - "127.0.0.1:8000:8000"
     volumes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hmac
 import json
 import secrets
 from functools import lru_cache
@@ -37,6 +38,10 @@ class Settings(BaseSettings):
     )
     session_max_age_s: int = 12 * 3600
     cookie_secure: bool = Field(default=False, description="set True behind HTTPS")
+    trusted_proxies: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="reverse proxies (addresses or networks) whose X-Forwarded-For is believed",
+    )
     log_level: str = "info"
     max_body_bytes: int = Field(default=2_000_000, description="largest request body accepted")
     max_bundle_bytes: int = Field(default=500_000_000, description="largest bundle import")
@@ -65,6 +70,13 @@ class Settings(BaseSettings):
         ge=1,
         description="robot messages waiting for the database above which telemetry is shed",
     )
+    event_key: str = Field(
+        default="",
+        description="signs live events between instances; default derived from SECRET_KEY",
+    )
+    event_max_bytes: int = Field(
+        default=64 * 1024, ge=1024, description="larger live events from the bus are dropped"
+    )
 
     @field_validator("zenoh_listen", "zenoh_connect", mode="before")
     @classmethod
@@ -76,6 +88,21 @@ class Settings(BaseSettings):
             return [part.strip() for part in value.split(",") if part.strip()]
         return value
 
+    @field_validator("trusted_proxies", mode="before")
+    @classmethod
+    def _split_proxies(cls, value: object) -> object:
+        # "127.0.0.1,10.0.0.0/8"; each must parse, or a typo would silently trust nobody.
+        if isinstance(value, str):
+            value = [part.strip() for part in value.split(",") if part.strip()]
+        if isinstance(value, list):
+            from app.services.throttle import parse_networks
+
+            try:
+                parse_networks(str(entry) for entry in value)
+            except ValueError as exc:
+                raise ValueError(f"HCBENCH_TRUSTED_PROXIES: {exc}") from exc
+        return value
+
     @model_validator(mode="after")
     def _refuse_default_secret_outside_development(self) -> Settings:
         if self.environment == "production" and len(self.secret_key) < MIN_SECRET_LENGTH:
@@ -85,6 +112,30 @@ class Settings(BaseSettings):
                 "(e.g. python -c 'import secrets; print(secrets.token_urlsafe(48))')"
             )
         return self
+
+    @field_validator("event_key")
+    @classmethod
+    def _event_key_is_strong(cls, value: str) -> str:
+        # Anyone who guesses it can put events on every instance's dashboards.
+        if value and len(value) < MIN_SECRET_LENGTH:
+            raise ValueError(
+                f"HCBENCH_EVENT_KEY must be at least {MIN_SECRET_LENGTH} characters "
+                "(e.g. python -c 'import secrets; print(secrets.token_urlsafe(48))')"
+            )
+        return value
+
+    def resolved_event_key(self) -> bytes | None:
+        """The key that signs live events between instances, or None: relaying is off.
+
+        Without HCBENCH_EVENT_KEY it is derived from HCBENCH_SECRET_KEY (never from a secret
+        generated into DATA_DIR, which no other instance has), so instances that share the
+        secret key agree without one more setting.
+        """
+        if self.event_key:
+            return self.event_key.encode()
+        if self.secret_key:
+            return hmac.new(self.secret_key.encode(), b"hcbench live events v1", "sha256").digest()
+        return None
 
     @property
     def resolved_database_url(self) -> str:

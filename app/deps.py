@@ -38,7 +38,7 @@ from app.services.questionnaires import get_response
 from app.services.sessions import get_block, get_session, get_trial
 from app.services.studies import get_study
 from app.services.tablets import device_for_report, device_for_token
-from app.services.throttle import LoginThrottle
+from app.services.throttle import LoginThrottle, client_address, parse_networks
 from app.services.users import user_for_api_token
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
@@ -79,6 +79,14 @@ def get_login_throttle(request: Request) -> LoginThrottle:
     return request.app.state.login_throttle
 
 
+def get_client_address(request: Request) -> str:
+    """Who is asking: the peer, or behind a trusted proxy (HCBENCH_TRUSTED_PROXIES) its client."""
+    settings: Settings = request.app.state.settings
+    peer = request.client.host if request.client else None
+    forwarded = request.headers.getlist("x-forwarded-for")
+    return client_address(peer, forwarded, parse_networks(settings.trusted_proxies))
+
+
 def get_migration_head(request: Request) -> str | None:
     return request.app.state.migration_head
 
@@ -100,6 +108,7 @@ EventHubDep = Annotated[LocalEventHub, Depends(get_event_hub)]
 EventLogDep = Annotated[EventLog, Depends(get_event_log)]
 RobotCommandsDep = Annotated[RobotCommandSink, Depends(get_robot_commands)]
 LoginThrottleDep = Annotated[LoginThrottle, Depends(get_login_throttle)]
+ClientAddressDep = Annotated[str, Depends(get_client_address)]
 MigrationHeadDep = Annotated[str | None, Depends(get_migration_head)]
 HealthProbesDep = Annotated[Mapping[str, HealthProbe], Depends(get_health_probes)]
 

@@ -172,11 +172,19 @@ def install_error_handlers(app: FastAPI) -> None:
                 f"No such page or API route: {request.method} {request.url.path}. "
                 "The API is described at /docs."
             )
-        elif exc.status_code == 405:
-            allowed = ", ".join(allowed_methods(request)) or "none"
-            detail = f"{request.method} is not allowed on {request.url.path}; allowed: {allowed}."
+        headers = getattr(exc, "headers", None)
+        if exc.status_code == 405:
+            methods = allowed_methods(request)
+            allowed = ", ".join(methods)
+            detail = (
+                f"{request.method} is not allowed on {request.url.path}; "
+                f"allowed: {allowed or 'none'}."
+            )
+            # Starlette's Allow names the first matching route's methods only: state the same
+            # list as the body, so a client reading either learns the same thing.
+            headers = {**(headers or {}), "Allow": allowed}
         if _wants_html(request):
-            return render_error_page(request, exc.status_code, str(detail))
-        return JSONResponse(
-            {"detail": detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None)
-        )
+            page = render_error_page(request, exc.status_code, str(detail))
+            page.headers.update(headers or {})
+            return page
+        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=headers)

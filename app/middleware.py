@@ -20,6 +20,18 @@ CONTENT_SECURITY_POLICY = (
 )
 
 
+# Answers that may hold personal data (participants, responses, exports, audit, sessions,
+# accounts, the tablet's answers, the pages showing them) must not stay in a browser's or a
+# proxy's cache: every answer gets ``no-store`` unless it sets its own Cache-Control. Only the
+# static assets and the API description are public and may be cached.
+_CACHEABLE_PREFIXES = ("/static/", "/vendor/", "/docs", "/redoc", "/openapi.json")
+NO_STORE = (b"cache-control", b"no-store")
+
+
+def may_be_cached(path: str) -> bool:
+    return path.startswith(_CACHEABLE_PREFIXES)
+
+
 class SecurityHeadersMiddleware:
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -29,12 +41,15 @@ class SecurityHeadersMiddleware:
             await self.app(scope, receive, send)
             return
         is_docs = scope["path"] in ("/docs", "/redoc") or scope["path"].startswith("/docs/")
+        no_store = not may_be_cached(scope["path"])
 
         async def send_with_headers(message: Message) -> None:
             if message["type"] == "http.response.start":
                 headers = list(message.get("headers", []))
                 present = {name.lower() for name, _ in headers}
                 headers.extend(h for h in SECURITY_HEADERS if h[0] not in present)
+                if no_store and b"cache-control" not in present:
+                    headers.append(NO_STORE)
                 # Swagger UI needs its own assets; everything else gets the strict policy.
                 if not is_docs and b"content-security-policy" not in present:
                     headers.append((b"content-security-policy", CONTENT_SECURITY_POLICY))

@@ -61,6 +61,12 @@ class ZenohRobotCommands:
         self._thread.shutdown(wait=True)
 
 
+ACK_PUT_OPTIONS: dict[str, Any] = {"congestion_control": zenoh.CongestionControl.BLOCK}
+"""How acks are put: Zenoh's ``put`` drops when the link is busy by default, and a lost ack
+makes the robot resend its summary. Blocking waits for room (on the ingest thread, never the
+event loop); ``put`` is always RELIABLE in zenoh-python 1.x (its default, not settable there)."""
+
+
 def ack_message(outcome: SummaryOutcome) -> AckMessage:
     return AckMessage(
         message_id=outcome.message_id,
@@ -85,6 +91,6 @@ def publish_acks(
             continue
         try:
             payload = ack_message(outcome).model_dump_json(by_alias=True)
-            session.put(keys.key(outcome.robot_id, "ack"), payload)
+            session.put(keys.key(outcome.robot_id, "ack"), payload, **ACK_PUT_OPTIONS)
         except Exception:
             logger.exception("could not publish an ack to %s", outcome.robot_id)

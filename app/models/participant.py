@@ -83,7 +83,9 @@ class Demographics(BaseModel):
 
 class ParticipantCreate(Demographics):
     consent_given: bool = PydanticField(
-        description="the participant signed the consent form (required to enrol)"
+        description="the participant signed the consent form (required to enrol)",
+        # The schema states the rule; the service refuses false with its own message.
+        json_schema_extra={"const": True},
     )
     consent_version: str | None = PydanticField(
         default=None, max_length=64, description="default: the protocol's consent_version"

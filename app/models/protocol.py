@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from app.instruments import load_instrument
 from app.models.study import ConditionIn
-from app.models.types import Code
+from app.models.types import Code, Name
 
 PROTOCOL_SCHEMA = "hcbench.protocol/1"
 WAYPOINT_NAMES = ("HS", "H1", "H2", "RS", "R1", "R2")
@@ -110,7 +110,7 @@ class Protocol(_Strict):
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
     schema_: Literal["hcbench.protocol/1"] = Field(default=PROTOCOL_SCHEMA, alias="schema")
-    name: str = Field(min_length=1, max_length=200)
+    name: Name
     description: str = Field(default="", max_length=20000)
     target_participants: int = Field(default=20, ge=1, le=100000)
     robot_id: str = Field(

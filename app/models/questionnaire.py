@@ -78,6 +78,10 @@ class Response(SQLModel, table=True):
     )
     entered_by_id: int | None = Field(default=None, foreign_key="users.id", ondelete="SET NULL")
     submitted_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime, index=True)
+    # SHA-256 of what was submitted (services.questionnaires.content_sha256): a resend with
+    # the same client_id is a retry only when it matches. NULL for rows written in bulk
+    # (demo, bundle import): those are compared by their stored answers instead.
+    content_sha256: str | None = Field(default=None, sa_type=sa.String(64))
 
 
 class Answer(SQLModel, table=True):
@@ -128,7 +132,10 @@ class ResponseSubmit(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    client_id: str = PydanticField(description="UUID made by the tablet; retries reuse it")
+    client_id: str = PydanticField(
+        description="UUID made by the tablet; retries reuse it",
+        json_schema_extra={"format": "uuid"},
+    )
     block_id: int = PydanticField(ge=1, le=MAX_ROW_ID)
     instrument: str = PydanticField(examples=["rosas"])
     version: str = PydanticField(examples=["1"])
@@ -144,7 +151,7 @@ class ResponseSubmit(BaseModel):
 class DraftSave(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    client_id: str
+    client_id: str = PydanticField(json_schema_extra={"format": "uuid"})
     answers: dict[str, int] = PydanticField(default_factory=dict, max_length=500)
     item_times_ms: dict[str, int] = PydanticField(default_factory=dict, max_length=500)
 

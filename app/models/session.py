@@ -12,6 +12,7 @@ from sqlmodel import Field, SQLModel
 
 from app.models.base import UTCDateTime
 from app.models.questionnaire import TabletStatus
+from app.models.types import CODE_PATTERN
 from hcbench_wire.clock import utcnow
 
 
@@ -196,8 +197,16 @@ class SessionNotes(BaseModel):
 class RobotBaselineCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    condition: str = PydanticField(examples=["SNL"])
-    scenario: str = PydanticField(examples=["coinciding"])
+    condition: str = PydanticField(
+        examples=["SNL"],
+        description="a condition code of the study's protocol",
+        json_schema_extra={"pattern": CODE_PATTERN},
+    )
+    scenario: str = PydanticField(
+        examples=["coinciding"],
+        description="a scenario code of the study's protocol (GET /api/studies/{slug}: scenarios)",
+        json_schema_extra={"pattern": CODE_PATTERN},
+    )
 
 
 class MarkerPublic(BaseModel):

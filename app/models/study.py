@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field as PydanticField
 from sqlmodel import Field, SQLModel
 
 from app.models.base import UTCDateTime
-from app.models.types import Code, Slug
+from app.models.types import Code, Name, Slug
 from hcbench_wire.clock import utcnow
 
 
@@ -73,7 +73,7 @@ class StudyCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     slug: Slug = PydanticField(examples=["carton-2026"])
-    name: str | None = PydanticField(default=None, min_length=1, max_length=200)
+    name: Name | None = None
     description: str | None = PydanticField(default=None, max_length=20000)
     target_participants: int | None = PydanticField(default=None, ge=1, le=100000)
     template: str | None = PydanticField(default=None, examples=["carton-task"])

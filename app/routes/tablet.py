@@ -17,10 +17,12 @@ from app import flows
 from app.db import session_scope
 from app.deps import (
     TABLET_COOKIE,
+    ClientAddressDep,
     CsrfDep,
     EngineDep,
     EventHubDep,
     EventsDep,
+    LoginThrottleDep,
     ReportingTabletDep,
     RowId,
     SessionDep,
@@ -29,7 +31,7 @@ from app.deps import (
     TabletVisitDep,
     require_csrf,
 )
-from app.errors import ERROR_RESPONSES
+from app.errors import ERROR_RESPONSES, ErrorResponse, NotAuthenticated
 from app.events import Event
 from app.models.questionnaire import (
     DraftSave,
@@ -40,6 +42,7 @@ from app.models.questionnaire import (
 )
 from app.routes import sse
 from app.services import questionnaires as questionnaire_service, tablets as tablet_service
+from app.services.throttle import TooManyAttempts
 from app.templating import render
 
 router = APIRouter(prefix="/api/tablet", tags=["tablet"], responses=ERROR_RESPONSES)
@@ -56,7 +59,16 @@ def tablet_page(request: Request, db: SessionDep, code: str = "") -> Response:
     )
 
 
-@router.post("/pair", summary="Pair this tablet with the code shown on the console")
+@router.post(
+    "/pair",
+    summary="Pair this tablet with the code shown on the console",
+    responses={
+        429: {
+            "model": ErrorResponse,
+            "description": "Too many wrong codes from this address: wait Retry-After seconds",
+        }
+    },
+)
 def pair(
     request: Request,
     db: SessionDep,
@@ -65,9 +77,20 @@ def pair(
     signer: SignerDep,
     submitted: CsrfDep,
     body: PairRequest,
+    throttle: LoginThrottleDep,
+    address: ClientAddressDep,
 ) -> JSONResponse:
     require_csrf(request, signer, submitted)
-    device, token = flows.pair_device(db, events=events, code=body.code)
+    try:
+        throttle.check_pairing(address)  # before the code: a guess while waiting is not heard
+        device, token = flows.pair_device(db, events=events, code=body.code)
+    except TooManyAttempts as exc:
+        headers = {"Retry-After": str(exc.retry_after_s)}
+        return JSONResponse({"detail": exc.detail}, status_code=429, headers=headers)
+    except NotAuthenticated:
+        throttle.pairing_failed(address)
+        raise
+    throttle.pairing_succeeded(address)
     response = JSONResponse({"paired": True, "session_id": device.session_id})
     response.set_cookie(
         TABLET_COOKIE,
@@ -171,7 +194,16 @@ def save_draft(
     "/responses",
     status_code=201,
     summary="Submit a questionnaire (idempotent on client_id: a retry answers 200)",
-    responses={200: {"description": "already stored (a retry)", "model": ResponseAck}},
+    responses={
+        200: {
+            "description": "already stored (a retry: same client_id, same content)",
+            "model": ResponseAck,
+        },
+        409: {
+            "description": "this client_id was stored with other content (the detail says "
+            "what differs: nothing was stored), or the questionnaire is not due"
+        },
+    },
 )
 def submit(
     db: SessionDep, events: EventsDep, tablet: TabletVisitDep, body: ResponseSubmit

@@ -179,6 +179,8 @@ def pair_device(session: Session, *, code: str) -> tuple[TabletDevice, str]:
         action="tablet.pair",
         entity_type="session",
         entity_id=device.session_id,
+        # The study's audit log (filtered by study_id) must show who paired to its visits.
+        study_id=session.get_one(StudySession, device.session_id).study_id,
         after={"device": device.id},
     )
     session.commit()

@@ -91,3 +91,14 @@ def test_compose_refuses_to_start_without_a_secret() -> None:
 def test_dockerfile_runs_migrations_before_serving() -> None:
     dockerfile = (PROJECT_ROOT / "Dockerfile").read_text()
     assert "hcbench setup && exec hcbench serve" in dockerfile
+
+
+def test_compose_marks_cookies_secure_behind_the_https_proxy(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The compose app faces the network through the HTTPS reverse proxy: Secure by default.
+    raw = yaml.safe_load((PROJECT_ROOT / "docker-compose.yml").read_text())
+    assert raw["services"]["app"]["environment"]["HCBENCH_COOKIE_SECURE"].endswith(":-true}")
+    monkeypatch.delenv("HCBENCH_COOKIE_SECURE", raising=False)
+    env = compose_config()["services"]["app"]["environment"]
+    assert env["HCBENCH_COOKIE_SECURE"] == "true"
