@@ -21,6 +21,7 @@ from app.services import backup as backup_service
 from app.services.robot_summaries import SummaryOutcome
 from hcbench_wire.keys import RobotKeys
 from tests import factories
+from tests.support.databases import backends
 from tests.support.tablet import TabletClient
 
 
@@ -227,15 +228,15 @@ def test_pg_dump_and_pg_restore_get_the_password_from_the_environment(
     assert mode(backup) == 0o600
 
 
+@pytest.mark.parametrize("backend", [b for b in backends() if b == "postgresql"])
 def test_a_real_pg_dump_backup_is_private(
-    tmp_path: Path, database_url: str, permissive_umask: None
+    tmp_path: Path, backend: str, postgres_database: str | None, permissive_umask: None
 ) -> None:
-    if not database_url.startswith("postgresql"):
-        pytest.skip("pg_dump runs against PostgreSQL only")
-    if backup_service.shutil.which("pg_dump") is None:
-        pytest.skip("the PostgreSQL client tools are not installed")
+    # Collected only when the suite runs against PostgreSQL (CI always does).
+    assert postgres_database is not None
+    assert backup_service.shutil.which("pg_dump"), "the PostgreSQL client tools are missing"
     out = tmp_path / "pg.dump"
-    backup_service.backup_database(database_url, out)
+    backup_service.backup_database(postgres_database, out)
     assert out.stat().st_size > 0
     assert mode(out) == 0o600
 
