@@ -1,6 +1,12 @@
 # A lab server: PostgreSQL, a Zenoh router for the robots, and hcbench.
+# First the router's access control and credentials (one Zenoh user per robot, random passwords):
+#   hcbench zenoh-router-config --robots robot-1,robot-2 --out deploy/zenoh \
+#     --router-dir /etc/hcbench-zenoh --robot-connect tcp/LAB-ADDRESS:7447
+# then
 #   HCBENCH_SECRET_KEY=$(python3 -c 'import secrets; print(secrets.token_urlsafe(48))') \
+#   HCBENCH_ZENOH_PASSWORD=$(cat deploy/zenoh/server.password) \
 #   POSTGRES_PASSWORD=... docker compose up -d
+# Each robot connects with deploy/zenoh/robots/{id}.password (or robots/{id}.json5).
 # The web app and the Zenoh router are published on the host's loopback only; put a reverse
 # proxy (HTTPS) in front to reach them from the lab network.
 services:
@@ -20,10 +26,14 @@ services:
       retries: 20
 
   zenoh:
-    image: eclipse/zenoh:1.0.0
+    # The same Zenoh release as hcbench's zenoh-python (access control of liveliness tokens).
+    image: eclipse/zenoh:1.10.2
     restart: unless-stopped
-    # The router listens for robots and for the app; multicast scouting stays off.
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    # The generated config: listens on tcp/0.0.0.0:7447, asks every session for its user and
+    # password, and lets each robot use only its own keys. Multicast scouting stays off.
+    command: ["-c", "/etc/hcbench-zenoh/router.json5", "--no-multicast-scouting"]
+    volumes:
+      - ./deploy/zenoh:/etc/hcbench-zenoh:ro
     ports:
       - "127.0.0.1:7447:7447"
 
@@ -42,6 +52,8 @@ services:
       HCBENCH_ZENOH_MODE: client
       HCBENCH_ZENOH_CONNECT: tcp/zenoh:7447
       HCBENCH_ZENOH_LISTEN: ""
+      HCBENCH_ZENOH_USERNAME: hcbench-server
+      HCBENCH_ZENOH_PASSWORD: ${HCBENCH_ZENOH_PASSWORD:?set HCBENCH_ZENOH_PASSWORD to the content of deploy/zenoh/server.password (hcbench zenoh-router-config, see the top of this file)}
       # The app is meant to face the network through the HTTPS reverse proxy (README): its
       # cookies are Secure. Set HCBENCH_COOKIE_SECURE=false only to try it on plain HTTP.
       HCBENCH_COOKIE_SECURE: ${HCBENCH_COOKIE_SECURE:-true}

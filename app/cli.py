@@ -276,6 +276,7 @@ def _import_statistics() -> None:
 def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     import uvicorn
 
+    from app.http_server import MAX_REQUEST_HEAD_BYTES, timed_h11_protocol
     from app.logs import log_config
     from app.main import create_app
     from app.services.tablets import pairing_address_warning
@@ -298,6 +299,13 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
         log_level=settings.log_level,
         log_config=log_config(),
         proxy_headers=False,
+        # uvicorn has no timeout for a request head or a stalled body: app/http_server.py.
+        http=timed_h11_protocol(
+            header_timeout_s=settings.http_header_timeout_s,
+            body_idle_s=settings.http_body_idle_s,
+        ),
+        timeout_keep_alive=settings.http_keep_alive_s,
+        h11_max_incomplete_event_size=MAX_REQUEST_HEAD_BYTES,
     )
     return 0
 
@@ -313,11 +321,15 @@ def _robot_endpoints(args: argparse.Namespace, settings: Settings) -> list[str]:
 
 def _robot_client(args: argparse.Namespace, settings: Settings) -> tuple[RobotClient, list[str]]:
     """A (not yet opened) RobotClient for --robot, and the endpoints it will connect to."""
-    from hcbench_robot.cli import make_client
+    from hcbench_robot.cli import make_client, security_from_args
 
     endpoints = _robot_endpoints(args, settings)
     client = make_client(
-        args.robot, prefix=settings.zenoh_prefix, mode=args.mode, endpoints=endpoints
+        args.robot,
+        prefix=settings.zenoh_prefix,
+        mode=args.mode,
+        endpoints=endpoints,
+        security=security_from_args(args),
     )
     return client, endpoints
 
@@ -340,8 +352,10 @@ def cmd_robot_publish(args: argparse.Namespace, settings: Settings) -> int:
             raise SystemExit(f"--new-id needs a JSON file; {path} is not JSON: {exc}") from None
         document["message_id"] = str(uuid.uuid4())
         data = json.dumps(document).encode()
+    from hcbench_robot.cli import connected
+
     client, endpoints = _robot_client(args, settings)
-    with client:
+    with connected(client, endpoints):
         key = client.keys.key(args.robot, "summary")
         if not client.wait_for_server(args.timeout):
             raise SystemExit(
@@ -365,6 +379,40 @@ def cmd_robot_sim(args: argparse.Namespace, settings: Settings) -> int:
     from hcbench_robot.cli import run_sim
 
     return run_sim(args, prefix=settings.zenoh_prefix, endpoints=_robot_endpoints(args, settings))
+
+
+def cmd_zenoh_router_config(args: argparse.Namespace, settings: Settings) -> int:
+    """Write a Zenoh router's configuration, access control and fresh credentials."""
+    from pathlib import Path
+
+    from app.zenoh_router import write_router_files
+    from hcbench_robot.cli import split_endpoints
+    from hcbench_wire.zenoh_config import SERVER_USERNAME, RouterTls
+
+    tls_files = (args.tls_ca, args.tls_cert, args.tls_key)
+    if any(tls_files) and not all(tls_files):
+        raise SystemExit("TLS needs all three of --tls-ca, --tls-cert and --tls-key.")
+    tls = RouterTls(args.tls_ca, args.tls_cert, args.tls_key, args.mtls) if all(tls_files) else None
+    try:
+        files = write_router_files(
+            Path(args.out),
+            robot_ids=split_endpoints(args.robots),
+            prefix=settings.zenoh_prefix,
+            listen=split_endpoints(args.listen),
+            router_dir=args.router_dir,
+            robot_connect=args.robot_connect,
+            tls=tls,
+        )
+    except ValueError as exc:
+        raise SystemExit(f"{exc}.") from None
+    robots = [user for user in files.passwords if user != SERVER_USERNAME]
+    print(f"Wrote {files.router_config} (zenohd -c it), usrpwd.txt, server.password and")
+    print(f"robots/{{id}}.password and robots/{{id}}.json5 for {', '.join(robots)} (all 0600).")
+    print(
+        f"Server: HCBENCH_ZENOH_USERNAME={SERVER_USERNAME} and HCBENCH_ZENOH_PASSWORD from "
+        f"{files.directory / 'server.password'}; each robot connects as its robot id."
+    )
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -445,6 +493,36 @@ def build_parser() -> argparse.ArgumentParser:
     add_sim_arguments(p)
     _add_bus_options(p)
 
+    p = add(
+        "zenoh-router-config",
+        cmd_zenoh_router_config,
+        "write a Zenoh router's config with access control and random credentials",
+    )
+    p.add_argument("--robots", required=True, metavar="IDS", help="comma-separated robot ids")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory to write (0700)")
+    p.add_argument(
+        "--listen",
+        default="tcp/0.0.0.0:7447",
+        metavar="ENDPOINTS",
+        help="the router's endpoints (default tcp/0.0.0.0:7447; tls/0.0.0.0:7447 with --tls-*)",
+    )
+    p.add_argument(
+        "--router-dir",
+        metavar="DIR",
+        help="where the router reads --out from (default --out; docker-compose: "
+        "/etc/hcbench-zenoh)",
+    )
+    p.add_argument(
+        "--robot-connect",
+        default="tcp/127.0.0.1:7447",
+        metavar="ENDPOINT",
+        help="the endpoint written into robots/{id}.json5 (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument("--tls-ca", metavar="FILE", help="CA file, as the router sees it")
+    p.add_argument("--tls-cert", metavar="FILE", help="the router's certificate file")
+    p.add_argument("--tls-key", metavar="FILE", help="the router's private key file")
+    p.add_argument("--mtls", action="store_true", help="require client certificates (mTLS)")
+
     add("demo", cmd_demo, "load the demo study with 20 synthetic participants")
     add("setup", cmd_setup, "migrate, create the first admin, load the demo if empty")
     add("version", cmd_version, "print the version")
@@ -458,6 +536,9 @@ def _add_bus_options(parser: argparse.ArgumentParser) -> None:
         help="comma-separated Zenoh endpoints (default: the server's, tcp/127.0.0.1:7447)",
     )
     parser.add_argument("--mode", choices=["peer", "client"], default="peer")
+    from hcbench_robot.cli import add_security_arguments
+
+    add_security_arguments(parser)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -45,6 +45,18 @@ class Settings(BaseSettings):
     log_level: str = "info"
     max_body_bytes: int = Field(default=2_000_000, description="largest request body accepted")
     max_bundle_bytes: int = Field(default=500_000_000, description="largest bundle import")
+    max_concurrent_uploads: int = Field(
+        default=2, ge=1, description="bundle uploads read at once; more are answered 429"
+    )
+    http_header_timeout_s: float = Field(
+        default=10.0, gt=0, description="a connection's request line and headers must arrive within"
+    )
+    http_body_idle_s: float = Field(
+        default=30.0, gt=0, description="longest silence while a request body is being read"
+    )
+    http_keep_alive_s: int = Field(
+        default=5, ge=1, description="an idle keep-alive connection is closed after"
+    )
 
     zenoh_enabled: bool = True
     zenoh_mode: Literal["peer", "client", "router"] = "peer"
@@ -56,6 +68,16 @@ class Settings(BaseSettings):
     zenoh_retry_max_s: float = Field(
         default=30.0, gt=0, description="longest wait between attempts to open the Zenoh session"
     )
+    zenoh_username: str = Field(
+        default="", description="Zenoh user-password authentication: the server's user"
+    )
+    zenoh_password: str = Field(default="", description="the password of HCBENCH_ZENOH_USERNAME")
+    zenoh_tls_ca: str = Field(default="", description="CA file that signs the router's certificate")
+    zenoh_tls_cert: str = Field(default="", description="the server's own TLS certificate file")
+    zenoh_tls_key: str = Field(default="", description="the private key of HCBENCH_ZENOH_TLS_CERT")
+    zenoh_tls_mtls: bool = Field(
+        default=False, description="mutual TLS: show the certificate when connecting"
+    )
     robot_offline_after_s: float = Field(
         default=10.0,
         gt=0,
@@ -65,10 +87,33 @@ class Settings(BaseSettings):
         default=5.0, ge=0, description="live telemetry events per robot and second; 0: all"
     )
     robot_summary_max_bytes: int = Field(default=4 * 1024 * 1024, ge=1024)
+    robot_queue_max_bytes: int = Field(
+        default=16 * 1024 * 1024,
+        ge=1024,
+        description="payload bytes one robot's messages may hold in the writer's queue; more "
+        "are dropped unacked (the robot resends), other robots are unaffected",
+    )
     robot_shed_telemetry_above: int = Field(
         default=1000,
         ge=1,
         description="robot messages waiting for the database above which telemetry is shed",
+    )
+    dead_letter_max_rows: int = Field(
+        default=10_000, ge=1, description="dead letters kept; the oldest beyond are deleted"
+    )
+    dead_letter_max_bytes: int = Field(
+        default=50 * 1024 * 1024,
+        ge=64 * 1024,
+        description="stored bytes of refused payloads kept; the oldest letters beyond are deleted",
+    )
+    dead_letter_retention_days: float = Field(
+        default=30.0, gt=0, description="dead letters older than this are deleted"
+    )
+    dead_letters_per_minute: float = Field(
+        default=60.0,
+        ge=1,
+        description="dead letters per minute for each registered robot, and for all the robot "
+        "ids nobody registered together",
     )
     event_key: str = Field(
         default="",
@@ -110,6 +155,22 @@ class Settings(BaseSettings):
                 "HCBENCH_SECRET_KEY must be set to a random string of at least "
                 f"{MIN_SECRET_LENGTH} characters in production "
                 "(e.g. python -c 'import secrets; print(secrets.token_urlsafe(48))')"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _zenoh_credentials_are_complete(self) -> Settings:
+        if bool(self.zenoh_username) != bool(self.zenoh_password):
+            raise ValueError(
+                "HCBENCH_ZENOH_USERNAME and HCBENCH_ZENOH_PASSWORD go together: set both (the "
+                "server's user and password from `hcbench zenoh-router-config`) or neither"
+            )
+        if bool(self.zenoh_tls_cert) != bool(self.zenoh_tls_key):
+            raise ValueError("HCBENCH_ZENOH_TLS_CERT needs HCBENCH_ZENOH_TLS_KEY (set both)")
+        if self.zenoh_tls_mtls and not (self.zenoh_tls_ca and self.zenoh_tls_cert):
+            raise ValueError(
+                "HCBENCH_ZENOH_TLS_MTLS needs HCBENCH_ZENOH_TLS_CA, HCBENCH_ZENOH_TLS_CERT "
+                "and HCBENCH_ZENOH_TLS_KEY"
             )
         return self
 

@@ -8,12 +8,12 @@ visit, trial or participant is loaded here too, once ("load or 404"): the servic
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import AsyncIterator, Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Annotated
 
 import sqlalchemy as sa
-from fastapi import Depends, Path, Query, Request
+from fastapi import Depends, HTTPException, Path, Query, Request
 from sqlmodel import Session
 
 from app.config import Settings
@@ -40,6 +40,7 @@ from app.services.studies import get_study
 from app.services.tablets import device_for_report, device_for_token
 from app.services.throttle import LoginThrottle, client_address, parse_networks
 from app.services.users import user_for_api_token
+from app.uploads import UPLOAD_RETRY_AFTER_S, UploadSlots
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
@@ -95,6 +96,28 @@ def get_health_probes(request: Request) -> Mapping[str, HealthProbe]:
     return request.app.state.health_probes
 
 
+async def hold_upload_slot(request: Request) -> AsyncIterator[None]:
+    """One of the HCBENCH_MAX_CONCURRENT_UPLOADS places for reading an upload, or 429.
+
+    Declare it after the user: an anonymous caller learns 401 first, and nobody's body is
+    read while the places are taken.
+    """
+    slots: UploadSlots = request.app.state.upload_slots
+    if not slots.try_acquire():
+        raise HTTPException(
+            status_code=429,
+            detail=(
+                f"{slots.limit} uploads are being read already (HCBENCH_MAX_CONCURRENT_UPLOADS); "
+                f"send it again in {UPLOAD_RETRY_AFTER_S} seconds."
+            ),
+            headers={"Retry-After": str(UPLOAD_RETRY_AFTER_S)},
+        )
+    try:
+        yield
+    finally:
+        slots.release()
+
+
 SessionDep = Annotated[Session, Depends(get_db)]
 
 RowId = Annotated[int, Path(ge=1, le=MAX_ROW_ID, description="a row id")]
@@ -111,16 +134,25 @@ LoginThrottleDep = Annotated[LoginThrottle, Depends(get_login_throttle)]
 ClientAddressDep = Annotated[str, Depends(get_client_address)]
 MigrationHeadDep = Annotated[str | None, Depends(get_migration_head)]
 HealthProbesDep = Annotated[Mapping[str, HealthProbe], Depends(get_health_probes)]
+UploadSlotDep = Annotated[None, Depends(hold_upload_slot)]
 
 
 async def submitted_csrf_token(request: Request) -> str | None:
-    """The CSRF token sent with an unsafe request: header first, then the form field."""
+    """The CSRF token sent with an unsafe request: header first, then the form field.
+
+    The form is read for it only when the body declares a Content-Length within
+    HCBENCH_MAX_BODY_BYTES (a page's form): this runs before the user is known, and an
+    upload (streamed, or a bundle) must never be read for an anonymous caller. Uploads
+    send the header.
+    """
     if request.method in SAFE_METHODS:
         return None
     header = request.headers.get(CSRF_HEADER)
     if header:
         return header
-    if request.headers.get("content-type", "").startswith(FORM_TYPES):
+    declared = request.headers.get("content-length", "")
+    small_form = declared.isdigit() and int(declared) <= request.app.state.settings.max_body_bytes
+    if small_form and request.headers.get("content-type", "").startswith(FORM_TYPES):
         form = await request.form()
         value = form.get(CSRF_FORM_FIELD)
         return value if isinstance(value, str) else None

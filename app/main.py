@@ -22,6 +22,7 @@ from app.routes.vendor import swagger_ui_page
 from app.security import CookieSigner
 from app.services.health import HealthProbe
 from app.services.throttle import LoginThrottle
+from app.uploads import UploadSlots
 
 logger = logging.getLogger("hcbench")
 
@@ -101,6 +102,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.event_log = EventLog()
     app.state.events.subscribe(app.state.event_log.append)
     app.state.robot_commands = RecordingRobotCommands()
+    app.state.upload_slots = UploadSlots(settings.max_concurrent_uploads)
     install_error_handlers(app)
     include_routers(app)
     add_api_docs(app)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 SECURITY_HEADERS = [
@@ -59,12 +62,34 @@ class SecurityHeadersMiddleware:
         await self.app(scope, receive, send_with_headers)
 
 
-class BodySizeLimitMiddleware:
-    """Refuse request bodies over a limit with 413, whether announced or streamed.
+class RequestBodyTooLarge(StarletteHTTPException):
+    """Raised from ``receive`` once a body passes its limit; answered 413 with ``detail``."""
 
-    A body with a Content-Length over the limit is refused before it is read; the server
-    enforces that the body matches its Content-Length. A body without one (chunked) is read
-    up to the limit and handed on only if it fits. Bundle imports get a larger allowance.
+    def __init__(self, limit: int) -> None:
+        super().__init__(status_code=413, detail=too_large_detail(limit))
+
+
+def too_large_detail(limit: int) -> str:
+    return f"Request body too large: the limit is {limit} bytes. Send less, or split it."
+
+
+# uvicorn itself reads this much of a body the application has not asked for; a response
+# sent while more than that may still be on its way closes the connection.
+_UNREAD_BODY_CLOSE_BYTES = 64 * 1024
+
+
+class BodySizeLimitMiddleware:
+    """Refuse request bodies over a limit with 413, whether announced or streamed; never buffer.
+
+    A body with a Content-Length over the limit is refused before it is read (the server
+    enforces that the body matches its Content-Length). A body without one (chunked) streams
+    through to the application as it arrives, counted: the ``receive`` that passes the limit
+    raises :class:`RequestBodyTooLarge`, so the application never holds more than one chunk
+    of it here. Bundle imports get a larger allowance.
+
+    A response sent before the application read the body (a 401, 403, 413 or 429 answered
+    without looking at an upload) carries ``Connection: close``: the rest of the body is not
+    read and discarded, the client learns at once and the connection goes.
     """
 
     def __init__(self, app: ASGIApp, *, max_bytes: int, large_paths: dict[str, int]) -> None:
@@ -77,43 +102,60 @@ class BodySizeLimitMiddleware:
             await self.app(scope, receive, send)
             return
         limit = self.large_paths.get(scope["path"], self.max_bytes)
-        declared = dict(scope.get("headers", [])).get(b"content-length")
-        if declared is not None:
-            if declared.isdigit() and int(declared) > limit:
-                await _too_large(send, limit)
-                return
-            await self.app(scope, receive, send)
+        headers = dict(scope.get("headers", []))
+        declared = headers.get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > limit:
+            await _too_large(send, limit)
             return
-        messages: list[Message] = []
-        size = 0
-        while True:
+        chunked = b"chunked" in headers.get(b"transfer-encoding", b"").lower()
+        unread = int(declared) if declared is not None and declared.isdigit() else 0
+        state = {"received": 0, "done": not chunked and unread == 0, "exceeded": False}
+        started = replaced = False
+
+        async def counting_receive() -> Message:
+            if state["exceeded"]:
+                raise RequestBodyTooLarge(limit)
             message = await receive()
-            messages.append(message)
-            if message["type"] != "http.request":
-                break
-            size += len(message.get("body", b""))
-            if size > limit:
-                await _too_large(send, limit)
+            if message["type"] == "http.request":
+                state["received"] += len(message.get("body", b""))
+                if not message.get("more_body", False):
+                    state["done"] = True
+                if state["received"] > limit:
+                    state["exceeded"] = True
+                    raise RequestBodyTooLarge(limit)
+            elif message["type"] == "http.disconnect":
+                state["done"] = True
+            return message
+
+        async def closing_send(message: Message) -> None:
+            nonlocal started, replaced
+            if replaced:
                 return
-            if not message.get("more_body", False):
-                break
-        replay = iter(messages)
+            if message["type"] == "http.response.start":
+                started = True
+                if state["exceeded"] and message["status"] != 413:
+                    # Whatever the application made of the refused body, the answer is 413.
+                    replaced = True
+                    await _too_large(send, limit)
+                    return
+                remaining = unread - state["received"]
+                if not state["done"] and (chunked or remaining > _UNREAD_BODY_CLOSE_BYTES):
+                    message["headers"] = [*message.get("headers", []), _CONNECTION_CLOSE]
+            await send(message)
 
-        async def replay_receive() -> Message:
-            try:
-                return next(replay)
-            except StopIteration:
-                return await receive()
+        try:
+            await self.app(scope, counting_receive, closing_send)
+        except RequestBodyTooLarge:
+            if started:
+                raise
+            await _too_large(send, limit)
 
-        await self.app(scope, replay_receive, send)
+
+_CONNECTION_CLOSE = (b"connection", b"close")
 
 
 async def _too_large(send: Send, limit: int) -> None:
-    body = (
-        b'{"detail":"Request body too large: the limit is '
-        + str(limit).encode()
-        + b' bytes. Send less, or split it."}'
-    )
+    body = json.dumps({"detail": too_large_detail(limit)}).encode()
     await send(
         {
             "type": "http.response.start",
@@ -121,6 +163,7 @@ async def _too_large(send: Send, limit: int) -> None:
             "headers": [
                 (b"content-type", b"application/json"),
                 (b"content-length", str(len(body)).encode()),
+                _CONNECTION_CLOSE,
             ],
         }
     )

@@ -9,6 +9,12 @@ then a summary resent until its ack arrives). The baseline is the same load agai
 `bench/_baseline_app.py` (`GET /healthz`, `POST /insert`: one insert of the same body) and a
 raw Zenoh subscriber that acks each summary at once without storing it.
 
+The flood comparison: the same tablet submissions against one real server, first with no
+robot traffic, then while ``FLOOD_PUBLISHERS`` Zenoh sessions (in a spawned process, so they
+share no interpreter lock with the tablets) publish telemetry as fast as they can with
+congestion control DROP: valid messages for distinct robot ids and, one in ten, "not json".
+Every acknowledged submission is checked in the database: stored exactly once.
+
 Bounded: at most ``TABLETS`` submissions, ``ROBOTS`` x ``RUNS`` summaries and a deadline.
 """
 
@@ -16,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import multiprocessing as mp
 import subprocess
 import sys
 import tempfile
@@ -25,17 +32,29 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import sqlalchemy as sa
 import zenoh
 
-from app.db import upgrade_database
+from app.db import make_engine, upgrade_database
 from hcbench_wire.keys import RobotKeys
 from hcbench_wire.zenoh_config import open_session
 from tests.support.bus import loopback_endpoint
-from tests.support.load import SimulatedRobot, TabletJob, Tally, percentile, prepare_tablets
+from tests.support.load import (
+    SUBMIT_PATH,
+    SimulatedRobot,
+    TabletJob,
+    Tally,
+    percentile,
+    prepare_tablets,
+    submit_until_acknowledged,
+)
 from tests.support.server import LOOPBACK, free_port, running_server, server_env
 
 SECRET = "bench-secret-key-0123456789-abcdefghijklmnopqrstuvwxyz"
 DEADLINE_S = 300
+FLOOD_PUBLISHERS = 4
+FLOOD_ROBOT_IDS = 200
+FLOOD_INVALID_EVERY = 10
 
 
 async def _tablets(
@@ -203,9 +222,11 @@ def run(quick: bool = False) -> dict[str, Any]:
                 submit_path="/api/tablet/responses",
             )
             health = httpx.get(f"{server.base_url}/healthz", timeout=10).json()
+            hcbench["stored"] = stored_once(url, [job.client_id for job in jobs])
         hcbench["server_bus_counters"] = health["bus"]["counters"]
         hcbench["server_load"] = health["bus"]["load"]
         baseline = _baseline(data_dir, env, jobs, robots, runs, run_s, concurrency)
+        flood = flood_comparison(data_dir / "flood", tablets=tablets, concurrency=concurrency)
     submit = hcbench["routes"]["POST /api/tablet/responses"]
     insert = baseline["routes"]["POST /insert"]
     ack, raw_ack = (r["routes"]["zenoh summary -> ack"] for r in (hcbench, baseline))
@@ -220,6 +241,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         "submit_throughput_ratio": round(submit["per_second"] / insert["per_second"], 3),
         "submit_p50_ratio": round(submit["p50_ms"] / insert["p50_ms"], 2),
         "ack_p50_ratio": round(ack["p50_ms"] / raw_ack["p50_ms"], 2),
+        "flood": flood,
     }
 
 
@@ -282,6 +304,238 @@ def _wait_for(url: str, timeout_s: float = 30) -> None:
     raise RuntimeError(f"{url} did not answer within {timeout_s}s")
 
 
+# --------------------------------------------------------------------------------------------
+# Tablet submissions with and without a telemetry flood
+# --------------------------------------------------------------------------------------------
+
+
+def process_memory(pid: int) -> dict[str, float]:
+    """VmRSS and VmHWM (peak) of a process, in MB, from /proc/<pid>/status."""
+    figures = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        name, _, value = line.partition(":")
+        if name in ("VmRSS", "VmHWM"):
+            figures[name] = round(int(value.split()[0]) / 1024, 1)
+    return {"rss_mb": figures.get("VmRSS", float("nan")), "peak_mb": figures.get("VmHWM", 0.0)}
+
+
+def stored_once(database_url: str, client_ids: list[str]) -> dict[str, int]:
+    """How many of these client ids have exactly one stored response, and how many not."""
+    engine = make_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            rows = connection.execute(
+                sa.text("SELECT client_id, count(*) FROM responses GROUP BY client_id")
+            ).all()
+    finally:
+        engine.dispose()
+    counts = {str(client_id): count for client_id, count in rows}
+    once = sum(1 for c in client_ids if counts.get(c) == 1)
+    return {"expected": len(client_ids), "stored_once": once, "not_once": len(client_ids) - once}
+
+
+def _flood(endpoint: str, publishers: int, stop: Any, sent: Any, deadline_s: float) -> None:
+    """In a spawned process: ``publishers`` Zenoh sessions publishing telemetry flat out
+    (congestion control DROP) until ``stop`` is set; ``sent`` receives (valid, invalid)."""
+    import threading
+
+    from hcbench_wire.zenoh_config import close_quietly
+
+    keys = RobotKeys("hcbench")
+    end = time.monotonic() + deadline_s
+    totals: list[tuple[int, int]] = []
+
+    def publish(index: int) -> None:
+        session = open_session(connect=[endpoint])
+        valid = invalid = 0
+        try:
+            ids = [f"flood-{index}-{n}" for n in range(FLOOD_ROBOT_IDS // publishers)]
+            messages = [
+                (keys.key(robot_id, "telemetry"), json.dumps(_telemetry(robot_id)).encode())
+                for robot_id in ids
+            ]
+            seq = 0
+            while not stop.is_set() and time.monotonic() < end:
+                key, payload = messages[seq % len(messages)]
+                if seq % FLOOD_INVALID_EVERY == 0:
+                    payload = b"not json"
+                    invalid += 1
+                else:
+                    valid += 1
+                session.put(key, payload, congestion_control=zenoh.CongestionControl.DROP)
+                seq += 1
+        finally:
+            totals.append((valid, invalid))
+            close_quietly(session)
+
+    threads = [threading.Thread(target=publish, args=(i,)) for i in range(publishers)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    sent.put((sum(v for v, _ in totals), sum(i for _, i in totals)))
+
+
+def _telemetry(robot_id: str) -> dict[str, Any]:
+    return {
+        "schema": "hcbench.robot-telemetry/1",
+        "robot_id": robot_id,
+        "stamp": "2026-12-12T10:00:00+00:00",
+        "seq": 0,
+        "pose": {"x": 1.0, "y": 2.0, "theta": 0.0},
+        "velocity": {"linear_mps": 0.2},
+    }
+
+
+def _submissions(
+    server: Any, database_url: str, jobs: list[TabletJob], concurrency: int
+) -> dict[str, Any]:
+    tally = Tally()
+    before = httpx.get(f"{server.base_url}/healthz", timeout=30).json()["bus"]
+    started = time.perf_counter()
+    asyncio.run(
+        submit_until_acknowledged(
+            server.base_url,
+            jobs,
+            concurrency=concurrency,
+            tally=tally,
+            deadline=time.monotonic() + DEADLINE_S / 2,
+        )
+    )
+    seconds = time.perf_counter() - started
+    after = httpx.get(f"{server.base_url}/healthz", timeout=30).json()["bus"]
+    samples = tally.latencies.get(SUBMIT_PATH, [])
+    counters = {
+        name: after["counters"][name] - before["counters"][name]
+        for name in ("telemetry_received", "telemetry_shed", "telemetry_rejected")
+    }
+    return {
+        "submissions": len(jobs),
+        "acknowledged": len(tally.acknowledged),
+        "per_second": round(len(tally.acknowledged) / seconds, 1),
+        "p50_ms": round(percentile(samples, 0.5) * 1000, 1),
+        "p99_ms": round(percentile(samples, 0.99) * 1000, 1),
+        "retries": tally.retries,
+        "statuses": tally.statuses,
+        "stored": stored_once(database_url, sorted(tally.acknowledged)),
+        "server_telemetry": counters,
+        "telemetry_received_per_second": round(counters["telemetry_received"] / seconds),
+        "load_state_after": after["load"]["state"],
+        "server_memory": process_memory(server.process.pid),
+        "seconds": round(seconds, 2),
+    }
+
+
+def flood_comparison(
+    data_dir: Path,
+    *,
+    tablets: int,
+    concurrency: int,
+    publishers: int = FLOOD_PUBLISHERS,
+) -> dict[str, Any]:
+    """The same tablet submissions against one server, quiet then during a telemetry flood."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    url = f"sqlite:///{data_dir / 'hcbench.sqlite3'}"
+    upgrade_database(url)
+    quiet_jobs = prepare_tablets(url, SECRET, tablets, "quiet")
+    flood_jobs = prepare_tablets(url, SECRET, tablets, "flood")
+    endpoint = loopback_endpoint()
+    env = server_env(
+        data_dir,
+        url,
+        HCBENCH_SECRET_KEY=SECRET,
+        HCBENCH_LOG_LEVEL="error",
+        HCBENCH_ZENOH_ENABLED="true",
+        HCBENCH_ZENOH_LISTEN=endpoint,
+    )
+    context = mp.get_context("spawn")
+    with running_server(env, data_dir) as server:
+        at_start = process_memory(server.process.pid)
+        quiet = _submissions(server, url, quiet_jobs, concurrency)
+        stop, sent = context.Event(), context.Queue()
+        flooder = context.Process(
+            target=_flood, args=(endpoint, publishers, stop, sent, DEADLINE_S / 2), daemon=True
+        )
+        flood_started = time.perf_counter()
+        flooder.start()
+        try:
+            # the flood is on once the server has heard some of it
+            _wait_for_telemetry(server.base_url, flooder, deadline_s=30)
+            flooded = _submissions(server, url, flood_jobs, concurrency)
+        finally:
+            stop.set()
+            flooder.join(timeout=30)
+            if flooder.is_alive():
+                flooder.kill()
+            flood_s = time.perf_counter() - flood_started
+        valid, invalid = sent.get(timeout=10) if not sent.empty() else (0, 0)
+        health = httpx.get(f"{server.base_url}/healthz", timeout=30).json()["bus"]
+    return {
+        "tablets": tablets,
+        "concurrency": concurrency,
+        "publishers": publishers,
+        "robot_ids": FLOOD_ROBOT_IDS,
+        "server_memory_at_start": at_start,
+        "quiet": quiet,
+        "flood": {
+            **flooded,
+            "telemetry_sent_valid": valid,
+            "telemetry_sent_invalid": invalid,
+            "flood_s": round(flood_s, 2),
+        },
+        "server_counters_at_end": {
+            name: health["counters"][name]
+            for name in ("telemetry_received", "telemetry_shed", "telemetry_rejected")
+        },
+        "p50_ratio": round(flooded["p50_ms"] / quiet["p50_ms"], 2),
+        "p99_ratio": round(flooded["p99_ms"] / quiet["p99_ms"], 2),
+        "throughput_ratio": round(flooded["per_second"] / quiet["per_second"], 3),
+    }
+
+
+def _wait_for_telemetry(base_url: str, flooder: Any, deadline_s: float) -> None:
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        if not flooder.is_alive():
+            raise RuntimeError(f"the flooding process exited ({flooder.exitcode})")
+        counters = httpx.get(f"{base_url}/healthz", timeout=30).json()["bus"]["counters"]
+        if counters["telemetry_received"] + counters["telemetry_shed"] > 0:
+            return
+        time.sleep(0.1)
+    raise RuntimeError(f"no flood telemetry reached the server within {deadline_s} s")
+
+
+def report_flood(flood: dict[str, Any]) -> list[str]:
+    lines = [
+        f"flood comparison: {flood['tablets']} tablets ({flood['concurrency']} at a time), "
+        f"quiet, then while {flood['publishers']} Zenoh publishers flood telemetry (DROP, "
+        f"{flood['robot_ids']} robot ids, 1 in {FLOOD_INVALID_EVERY} not json)"
+    ]
+    for name in ("quiet", "flood"):
+        side = flood[name]
+        telemetry = side["server_telemetry"]
+        lines.append(
+            f"{name:6} {SUBMIT_PATH} {side['acknowledged']}/{side['submissions']} acked  "
+            f"{side['per_second']:6}/s  p50 {side['p50_ms']:7} ms  p99 {side['p99_ms']:7} ms  "
+            f"stored once {side['stored']['stored_once']}/{side['stored']['expected']}  "
+            f"telemetry received {telemetry['telemetry_received']} shed "
+            f"{telemetry['telemetry_shed']}  server RSS {side['server_memory']['rss_mb']} MB "
+            f"(peak {side['server_memory']['peak_mb']})"
+        )
+    f = flood["flood"]
+    lines.append(
+        f"flood  sent {f['telemetry_sent_valid']} valid + {f['telemetry_sent_invalid']} "
+        f"invalid telemetry messages in {f['flood_s']} s (Zenoh drops what the link cannot "
+        f"take); the server received {f['telemetry_received_per_second']}/s during the "
+        f"submissions; load state after {f['load_state_after']}"
+    )
+    lines.append(
+        f"ratio flood/quiet: throughput {flood['throughput_ratio']}, "
+        f"p50 x{flood['p50_ratio']}, p99 x{flood['p99_ratio']}"
+    )
+    return lines
+
+
 def report(result: dict[str, Any]) -> list[str]:
     h, b = result["hcbench"], result["baseline"]
     lines = [
@@ -310,4 +564,12 @@ def report(result: dict[str, Any]) -> list[str]:
         f"ratio hcbench/baseline: submit throughput {result['submit_throughput_ratio']}, "
         f"submit p50 x{result['submit_p50_ratio']}, summary ack p50 x{result['ack_p50_ratio']}"
     )
+    stored = h.get("stored")
+    if stored:
+        lines.append(
+            f"hcbench  acknowledged submissions stored exactly once: "
+            f"{stored['stored_once']} of {stored['expected']}"
+        )
+    if "flood" in result:
+        lines.extend(report_flood(result["flood"]))
     return lines

@@ -2,26 +2,31 @@
 
 ``hcbench-robot sim`` runs the simulated robot; ``hcbench robot-sim`` (the server's command line)
 runs the same code, taking the bus endpoints and key prefix from the server's settings instead
-of ``--connect`` and ``--prefix`` defaults. Nothing here reads the environment or imports
-``app``; the client and the simulation are imported only when a robot is about to run.
+of ``--connect`` and ``--prefix`` defaults. Nothing here imports ``app`` or reads the
+environment, except the robot's Zenoh password (``HCBENCH_ROBOT_ZENOH_PASSWORD``, so that it is
+never in argv); the client and the simulation are imported only when a robot is about to run.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hcbench_robot.sim.kinematics import PROFILES
 
 if TYPE_CHECKING:
     from hcbench_robot.client import RobotClient
-    from hcbench_wire.zenoh_config import Mode
+    from hcbench_wire.zenoh_config import Mode, ZenohSecurity
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_PREFIX = "hcbench"
+PASSWORD_ENV = "HCBENCH_ROBOT_ZENOH_PASSWORD"
 
 
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,19 +42,101 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, help="exit after this many acked summaries")
 
 
+def add_security_arguments(parser: argparse.ArgumentParser) -> None:
+    """The robot's Zenoh credentials: a user and password, TLS files (all off by default)."""
+    parser.add_argument(
+        "--zenoh-user", metavar="USER", help="Zenoh user of this robot (usually its robot id)"
+    )
+    parser.add_argument(
+        "--zenoh-password-file",
+        metavar="FILE",
+        help=f"file holding that user's password (else the environment's {PASSWORD_ENV})",
+    )
+    parser.add_argument("--tls-ca", metavar="FILE", help="CA file of the router's certificate")
+    parser.add_argument("--tls-cert", metavar="FILE", help="this robot's certificate (mTLS)")
+    parser.add_argument("--tls-key", metavar="FILE", help="the private key of --tls-cert")
+
+
+def security_from_args(
+    args: argparse.Namespace, environ: Mapping[str, str] = os.environ
+) -> ZenohSecurity:
+    """The robot's Zenoh credentials from its options, or SystemExit saying what is missing."""
+    from hcbench_wire.zenoh_config import ZenohSecurity
+
+    password = None
+    if args.zenoh_password_file:
+        try:
+            password = Path(args.zenoh_password_file).read_text().strip()
+        except OSError as exc:
+            raise SystemExit(f"Cannot read {args.zenoh_password_file}: {exc.strerror}.") from None
+    elif environ.get(PASSWORD_ENV):
+        password = environ[PASSWORD_ENV]
+    if args.zenoh_user and not password:
+        raise SystemExit(
+            f"--zenoh-user {args.zenoh_user} needs its password: --zenoh-password-file FILE "
+            f"(robots/{args.zenoh_user}.password from `hcbench zenoh-router-config`) or "
+            f"{PASSWORD_ENV}."
+        )
+    try:
+        return ZenohSecurity(
+            username=args.zenoh_user or None,
+            password=password if args.zenoh_user else None,
+            tls_ca=args.tls_ca,
+            tls_cert=args.tls_cert,
+            tls_key=args.tls_key,
+            mtls=bool(args.tls_cert),
+        )
+    except ValueError as exc:
+        raise SystemExit(f"{exc}.") from None
+
+
 def split_endpoints(text: str) -> list[str]:
     """Comma-separated Zenoh endpoints as a list (blanks dropped)."""
     return [endpoint.strip() for endpoint in text.split(",") if endpoint.strip()]
 
 
-def make_client(robot_id: str, *, prefix: str, mode: Mode, endpoints: Sequence[str]) -> RobotClient:
+def make_client(
+    robot_id: str,
+    *,
+    prefix: str,
+    mode: Mode,
+    endpoints: Sequence[str],
+    security: ZenohSecurity | None = None,
+) -> RobotClient:
     """A (not yet opened) RobotClient, or SystemExit saying why the robot id cannot be used."""
     from hcbench_robot.client import RobotClient
+    from hcbench_wire.zenoh_config import NO_SECURITY
 
     try:
-        return RobotClient(robot_id, prefix=prefix, mode=mode, connect=endpoints)
+        return RobotClient(
+            robot_id,
+            prefix=prefix,
+            mode=mode,
+            connect=endpoints,
+            security=security or NO_SECURITY,
+        )
     except ValueError as exc:  # a robot id that cannot be a key chunk
         raise SystemExit(str(exc)) from None
+
+
+@contextmanager
+def connected(client: RobotClient, endpoints: Sequence[str]) -> Iterator[RobotClient]:
+    """The client, open; SystemExit saying what to check when its session cannot open."""
+    import zenoh
+
+    try:
+        client.open()
+    except zenoh.ZError as exc:
+        client.close()
+        raise SystemExit(
+            f"No Zenoh session via {list(endpoints)}: {str(exc).split('!')[0]}. Is the router "
+            "running there, and when it asks for them, are --zenoh-user, its password and the "
+            "TLS files (--tls-ca, --tls-cert, --tls-key) right?"
+        ) from None
+    try:
+        yield client
+    finally:
+        client.close()
 
 
 def _stop_on_sigterm() -> None:
@@ -67,8 +154,14 @@ def run_sim(args: argparse.Namespace, *, prefix: str, endpoints: Sequence[str]) 
         print(f"[{args.robot}] {line}", flush=True)
 
     _stop_on_sigterm()
-    client = make_client(args.robot, prefix=prefix, mode=args.mode, endpoints=endpoints)
-    with client:
+    client = make_client(
+        args.robot,
+        prefix=prefix,
+        mode=args.mode,
+        endpoints=endpoints,
+        security=security_from_args(args),
+    )
+    with connected(client, endpoints):
         robot = SimulatedRobot(
             client, speed=args.speed, profile=args.profile, seed=args.seed, report=report
         )
@@ -103,6 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"comma-separated Zenoh endpoints (default {DEFAULT_ENDPOINT})",
     )
     p.add_argument("--mode", choices=["peer", "client"], default="peer")
+    add_security_arguments(p)
     p.add_argument(
         "--prefix",
         default=DEFAULT_PREFIX,

@@ -17,7 +17,13 @@ from pydantic import ValidationError
 
 from hcbench_wire.keys import RobotKeys
 from hcbench_wire.schemas import AckMessage, AssignmentMessage, ControlMessage, message_id_of
-from hcbench_wire.zenoh_config import Mode, close_quietly, open_session
+from hcbench_wire.zenoh_config import (
+    NO_SECURITY,
+    Mode,
+    ZenohSecurity,
+    close_quietly,
+    open_session,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -31,6 +37,9 @@ class RobotClient:
     While open it holds the robot's liveliness token (``{prefix}/robot/{robot_id}/alive``), so
     the server shows the robot online between runs without any telemetry. Use it as a context
     manager: Zenoh sessions must be closed (closing withdraws the token at once).
+
+    ``security`` carries the robot's Zenoh user (its robot id) and password and its TLS files
+    when the router asks for them; :meth:`open` raises zenoh.ZError when the router refuses.
     """
 
     def __init__(
@@ -41,11 +50,13 @@ class RobotClient:
         mode: Mode = "peer",
         connect: Sequence[str] = DEFAULT_CONNECT,
         listen: Sequence[str] = (),
+        security: ZenohSecurity = NO_SECURITY,
     ) -> None:
         self.robot_id = robot_id
         self.keys = RobotKeys(prefix)
         self.keys.key(robot_id, "summary")  # refuses a malformed robot id now
         self._mode, self._connect, self._listen = mode, list(connect), list(listen)
+        self._security = security
         self.session: zenoh.Session | None = None
         self._acks: list[tuple[float, AckMessage]] = []
         self._acks_changed = threading.Condition()
@@ -61,7 +72,9 @@ class RobotClient:
         self.close()
 
     def open(self) -> None:
-        session = open_session(mode=self._mode, listen=self._listen, connect=self._connect)
+        session = open_session(
+            mode=self._mode, listen=self._listen, connect=self._connect, security=self._security
+        )
         self.session = session
         self._entities.append(
             session.declare_subscriber(self.keys.key(self.robot_id, "ack"), self._on_ack)

@@ -13,9 +13,11 @@ from __future__ import annotations
 import json
 import re
 import uuid
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import (
+    AfterValidator,
     AwareDatetime,
     BaseModel,
     ConfigDict,
@@ -39,9 +41,35 @@ MAX_ID = 2**31 - 1
 # Slack allowed when checking hazard_time_s <= social_time_s, for rounding on the robot.
 HAZARD_TOLERANCE_S = 1e-6
 
+MIN_YEAR, MAX_YEAR = 2000, 2100
+"""Timestamps must fall in these years once converted to UTC (the database columns hold UTC)."""
+MAX_MAGNITUDE = 1e12
+"""Largest magnitude of a figure or trajectory value: finite, and squares or sums of a run's
+samples stay finite, so nothing recomputed from them overflows before it is stored."""
+
+
+def _within_years(value: datetime) -> datetime:
+    try:
+        year = value.astimezone(UTC).year
+    except OverflowError:  # e.g. 0001-01-01T00:00:00+14:00: before year 1 in UTC
+        year = None
+    if year is None or not MIN_YEAR <= year <= MAX_YEAR:
+        raise ValueError(
+            f"timestamp must fall in the years {MIN_YEAR}-{MAX_YEAR} once converted to UTC; "
+            "check the robot's clock (set it with NTP) and the UTC offset"
+        )
+    return value
+
+
 RobotId = Annotated[str, Field(pattern=ROBOT_ID_PATTERN, examples=["robot-1"])]
 TrackId = Annotated[str, Field(min_length=1, max_length=64)]
-NonNegative = Annotated[float, Field(ge=0)]
+Timestamp = Annotated[
+    AwareDatetime,
+    AfterValidator(_within_years),
+    Field(description=f"ISO 8601 with a UTC offset, in the years {MIN_YEAR}-{MAX_YEAR} (UTC)"),
+]
+NonNegative = Annotated[float, Field(ge=0, le=MAX_MAGNITUDE)]
+Finite = Annotated[float, Field(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)]
 Point = tuple[float, float]
 M = TypeVar("M", bound=BaseModel)
 
@@ -84,8 +112,8 @@ class PersonReport(_Inbound):
         return self
 
 
-RobotSample = tuple[float, float, float, float]
-PersonSample = tuple[float, float, float]
+RobotSample = tuple[Finite, Finite, Finite, Finite]
+PersonSample = tuple[Finite, Finite, Finite]
 
 
 def _check_increasing(rows: list[Any], what: str = "") -> None:
@@ -142,12 +170,14 @@ class RobotSummaryMessage(_Inbound):
         le=MAX_ID,
         description="the trial_id of the control start; null: the trial running now",
     )
-    started_at: AwareDatetime = Field(description="ISO 8601 with a UTC offset")
-    ended_at: AwareDatetime
+    started_at: Timestamp
+    ended_at: Timestamp
     duration_s: NonNegative = Field(description="T: the robot's time to finish its task")
     path_length_m: NonNegative = Field(description="D: the length of the robot's path")
     collisions: int = Field(ge=0, le=1_000_000)
-    v_max_mps: float = Field(gt=0, description="the robot's configured maximum speed")
+    v_max_mps: float = Field(
+        gt=0, le=MAX_MAGNITUDE, description="the robot's configured maximum speed"
+    )
     people: list[PersonReport] = Field(max_length=1000)
     near_speed_samples_mps: list[NonNegative] = Field(
         description="the robot's speed samples taken while within D_social of a person"
@@ -205,7 +235,7 @@ class TelemetryMessage(_Inbound):
 
     schema_: Literal["hcbench.robot-telemetry/1"] = Field(alias="schema")
     robot_id: RobotId
-    stamp: AwareDatetime
+    stamp: Timestamp
     seq: int | None = Field(default=None, ge=0, description="optional message counter")
     trial_id: int | None = Field(default=None, ge=1, le=MAX_ID)
     pose: Pose

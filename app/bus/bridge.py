@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import queue
+import threading
+from datetime import timedelta
 from typing import Any
 
 import sqlalchemy as sa
@@ -17,7 +18,7 @@ import zenoh
 
 from app.bus.event_relay import ZenohEventRelay
 from app.bus.publisher import ZenohRobotCommands, publish_acks
-from app.bus.session import BusConnection
+from app.bus.session import BusConnection, security_from_settings
 from app.bus.subscriber import (
     QUEUE_MAX_BYTES,
     AssignmentResponder,
@@ -28,16 +29,112 @@ from app.bus.subscriber import (
     LoopHandoff,
     Presence,
     SummaryIngest,
+    SummaryQueue,
     SummaryWriter,
     TelemetryRelay,
 )
 from app.config import Settings
 from app.db import session_scope
 from app.events import Event, EventPublisher, LocalEventHub
-from app.services.robot_summaries import SummaryOutcome, count_dead_letters
+from app.services.robot_summaries import (
+    DeadLetterAllowance,
+    DeadLetterLimits,
+    DeadLetterPrune,
+    SummaryOutcome,
+    count_dead_letters,
+    prune_dead_letters,
+    registered_robot_ids,
+)
+from hcbench_wire.clock import utcnow
 from hcbench_wire.keys import RobotKeys
 
 logger = logging.getLogger(__name__)
+
+DEAD_LETTER_PRUNE_EVERY_S = 60.0
+"""The dead-letter table is pruned this often, and within a second after new dead letters."""
+
+
+class DeadLetterJanitor:
+    """A thread keeping the dead-letter table within its caps and retention.
+
+    It prunes when started, every ``every_s``, and (at most once a second) soon after the
+    writer stored dead letters (:meth:`kick`); each time it also refreshes which robots are
+    registered, for the :class:`DeadLetterAllowance`.
+    """
+
+    def __init__(
+        self,
+        *,
+        engine: sa.Engine,
+        limits: DeadLetterLimits,
+        allowance: DeadLetterAllowance,
+        every_s: float = DEAD_LETTER_PRUNE_EVERY_S,
+        min_gap_s: float = 1.0,
+    ) -> None:
+        self._engine, self._limits, self._allowance = engine, limits, allowance
+        self._every_s, self._min_gap_s = every_s, min_gap_s
+        self._wake, self._stopping = threading.Event(), threading.Event()
+        self._thread = threading.Thread(
+            target=self._run, name="hcbench-bus-dead-letters", daemon=True
+        )
+        self.last: DeadLetterPrune | None = None
+        self.pruned_expired = self.pruned_over_cap = 0
+        self.error: str | None = None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stopping.set()
+        self._wake.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=30)
+
+    def kick(self) -> None:
+        """New dead letters were stored: prune soon."""
+        self._wake.set()
+
+    def _run(self) -> None:
+        while not self._stopping.is_set():
+            self._prune()
+            self._wake.wait(self._every_s)
+            self._wake.clear()
+            self._stopping.wait(self._min_gap_s)  # a burst of writes: one prune a second
+
+    def _prune(self) -> None:
+        try:
+            with session_scope(self._engine) as session:
+                pruned = prune_dead_letters(session, limits=self._limits, now=utcnow())
+                self._allowance.register(registered_robot_ids(session))
+        except sa.exc.SQLAlchemyError as exc:  # the next round tries again
+            self.error = f"cannot prune the dead letters: {exc.__class__.__name__}"
+            logger.warning("%s: %s", self.error, exc)
+            return
+        self.error = None
+        self.last = pruned
+        self.pruned_expired += pruned.expired
+        self.pruned_over_cap += pruned.over_cap
+        if pruned.expired or pruned.over_cap:
+            logger.info(
+                "deleted %d expired dead letters and %d beyond the cap",
+                pruned.expired,
+                pruned.over_cap,
+            )
+
+    def report(self) -> dict[str, Any]:
+        """The dead-letter part of /healthz (rows and bytes as of the last prune)."""
+        return {
+            "rows": self.last.rows if self.last else None,
+            "stored_bytes": self.last.stored_bytes if self.last else None,
+            "max_rows": self._limits.max_rows,
+            "max_bytes": self._limits.max_bytes,
+            "retention_days": self._limits.retention / timedelta(days=1),
+            "pruned_expired": self.pruned_expired,
+            "pruned_over_cap": self.pruned_over_cap,
+            "rate_limited": self._allowance.refused,
+            "per_minute": self._allowance.per_minute,
+            **({"error": self.error} if self.error else {}),
+        }
 
 
 class RobotBridge:
@@ -52,29 +149,30 @@ class RobotBridge:
         loop: asyncio.AbstractEventLoop | None,
         retry_initial_s: float = 0.5,
         presence_flush_s: float = 1.0,
+        dead_letter_prune_every_s: float = DEAD_LETTER_PRUNE_EVERY_S,
     ) -> None:
         self.keys = RobotKeys(settings.zenoh_prefix)
         self.counters = BusCounters()
         self._engine = engine
         self.presence = Presence(settings.robot_offline_after_s)
         self.handoff = LoopHandoff(loop, events.publish)
-        work: queue.SimpleQueue[Any] = queue.SimpleQueue()
         budget = ByteBudget(QUEUE_MAX_BYTES)
+        work = SummaryQueue(self.keys, budget, self.counters, settings.robot_queue_max_bytes)
         self._work, self._budget = work, budget
         self.connection = BusConnection(
             mode=settings.zenoh_mode,
             listen=settings.zenoh_listen,
             connect=settings.zenoh_connect,
             on_open=self._declare,
+            security=security_from_settings(settings),
             retry_initial_s=retry_initial_s,
             retry_max_s=settings.zenoh_retry_max_s,
         )
-        self.ingest = SummaryIngest(work, budget, self.counters, settings.robot_summary_max_bytes)
+        self.ingest = SummaryIngest(work, self.counters, settings.robot_summary_max_bytes)
         self.writer = SummaryWriter(
             engine=engine,
             keys=self.keys,
             work=work,
-            budget=budget,
             counters=self.counters,
             presence=self.presence,
             max_bytes=settings.robot_summary_max_bytes,
@@ -118,6 +216,17 @@ class RobotBridge:
         )
         self._declared: list[Any] = []
         self._dead_letters_before = 0
+        self.dead_letter_allowance = DeadLetterAllowance(settings.dead_letters_per_minute)
+        self.dead_letters = DeadLetterJanitor(
+            engine=engine,
+            limits=DeadLetterLimits(
+                max_rows=settings.dead_letter_max_rows,
+                max_bytes=settings.dead_letter_max_bytes,
+                retention=timedelta(days=settings.dead_letter_retention_days),
+            ),
+            allowance=self.dead_letter_allowance,
+            every_s=dead_letter_prune_every_s,
+        )
 
     def _declare(self, session: zenoh.Session) -> None:
         self._declared = [
@@ -135,12 +244,14 @@ class RobotBridge:
                 self._declared.append(relay_subscriber)
 
     def _queue_dead_letter(self, letter: Any) -> None:
-        if self._budget.take(len(letter.raw)):
-            self._work.put(letter)
-        else:
-            self.counters.dropped_queue_full += 1
+        # Keyed on registered robots, not on the id the message claims (anyone can mint ids).
+        if not self.dead_letter_allowance.allow(letter.robot_id):
+            return
+        self._work.offer(letter)  # a drop (a budget spent) is counted
 
     def _after_store(self, outcomes: list[SummaryOutcome]) -> None:
+        if any(outcome.outcome == "rejected" for outcome in outcomes):
+            self.dead_letters.kick()
         publish_acks(self.connection.session, self.keys, outcomes)
         events = []
         for outcome in outcomes:
@@ -192,6 +303,7 @@ class RobotBridge:
                 self._dead_letters_before = count_dead_letters(session)
         except sa.exc.SQLAlchemyError:
             logger.warning("could not count the dead letters; the database is not ready")
+        self.dead_letters.start()
         self.writer.start()
         self.connection.start(wait_s=wait_s)
 
@@ -205,6 +317,7 @@ class RobotBridge:
         self._declared = []
         self.assignments.close()
         self.writer.stop()
+        self.dead_letters.stop()
         self.commands.close()
         if self.event_relay is not None:
             self.event_relay.close()
@@ -216,6 +329,7 @@ class RobotBridge:
         if self.writer.error:
             report["ok"], report["error"] = False, self.writer.error
         report["dead_letters_total"] = self._dead_letters_before + self.counters.dead_letters
+        report["dead_letters"] = self.dead_letters.report()
         report["queued_bytes"] = self._budget.used
         report["load"] = load = self.shedder.report()
         if load["state"] != "normal":

@@ -13,10 +13,29 @@ from typing import Any
 
 import zenoh
 
+from app.config import Settings
 from hcbench_wire.clock import utcnow
-from hcbench_wire.zenoh_config import Mode, close_quietly, open_session
+from hcbench_wire.zenoh_config import (
+    NO_SECURITY,
+    Mode,
+    ZenohSecurity,
+    close_quietly,
+    open_session,
+)
 
 logger = logging.getLogger(__name__)
+
+
+def security_from_settings(settings: Settings) -> ZenohSecurity:
+    """The server's Zenoh credentials from its ``HCBENCH_ZENOH_*`` settings (empty: off)."""
+    return ZenohSecurity(
+        username=settings.zenoh_username or None,
+        password=settings.zenoh_password or None,
+        tls_ca=settings.zenoh_tls_ca or None,
+        tls_cert=settings.zenoh_tls_cert or None,
+        tls_key=settings.zenoh_tls_key or None,
+        mtls=settings.zenoh_tls_mtls,
+    )
 
 
 class BusConnection:
@@ -34,11 +53,13 @@ class BusConnection:
         listen: Sequence[str],
         connect: Sequence[str],
         on_open: Callable[[zenoh.Session], None],
+        security: ZenohSecurity = NO_SECURITY,
         retry_initial_s: float = 0.5,
         retry_max_s: float = 30.0,
     ) -> None:
         self.mode, self.listen, self.connect = mode, list(listen), list(connect)
         self._on_open = on_open
+        self.security = security
         self._retry_initial_s = retry_initial_s
         self._retry_max_s = retry_max_s
         self._session: zenoh.Session | None = None
@@ -67,7 +88,12 @@ class BusConnection:
             self.attempts += 1
             session = None
             try:
-                session = open_session(mode=self.mode, listen=self.listen, connect=self.connect)
+                session = open_session(
+                    mode=self.mode,
+                    listen=self.listen,
+                    connect=self.connect,
+                    security=self.security,
+                )
                 self._on_open(session)
             except Exception as exc:
                 close_quietly(session)
@@ -108,11 +134,18 @@ class BusConnection:
             "listen": self.listen,
             "connect": self.connect,
             "attempts": self.attempts,
+            "security": self.security.describe(),
         }
         session = self._session
         if session is None:
             report["ok"] = False
             report["error"] = self.error or "the Zenoh session is not open yet"
+            if self.error and self.security.enabled and self.connect:
+                # A router refusing credentials or a certificate looks like "unable to connect".
+                report["error"] += (
+                    "; check HCBENCH_ZENOH_USERNAME/PASSWORD and the TLS files against the "
+                    "router's configuration"
+                )
             return report
         info = session.info
         routers, peers = len(info.routers_zid()), len(info.peers_zid())

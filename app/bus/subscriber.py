@@ -2,14 +2,16 @@
 
 Zenoh calls the callbacks here on its own threads; each one returns within microseconds:
 
-* summaries: :class:`SummaryIngest` copies the payload into a queue; :class:`SummaryWriter`, a
-  thread of its own, validates the queued messages and stores them many per transaction, then
-  sends the acks and hands the live events to the event loop;
+* summaries: :class:`SummaryIngest` copies the payload into :class:`SummaryQueue` (a lane per
+  robot, each with a byte budget); :class:`SummaryWriter`, a thread of its own, takes from the
+  lanes in turn, validates the messages and stores them many per transaction (halving a batch
+  the database refuses), then sends the acks and hands the live events to the event loop;
 * telemetry: :class:`TelemetryRelay` validates the (small, size-capped) message, thins it per
   robot and hands the event to the loop through :class:`LoopHandoff`;
 * assignment queries: :class:`AssignmentResponder` answers from a small thread pool;
 * liveliness tokens: :class:`LivelinessWatch` notes which robots are connected in
-  :class:`Presence`, which the writer thread writes to the registry.
+  :class:`Presence`, which the writer thread writes to the registry (only valid messages and
+  study protocols add robots to it).
 
 Nothing here raises into Zenoh, and the event loop never waits for Zenoh or the database.
 """
@@ -19,9 +21,9 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import queue
 import threading
 import time
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
@@ -67,12 +69,20 @@ logger = logging.getLogger(__name__)
 TELEMETRY_MAX_BYTES = 64 * 1024
 QUEUE_MAX_BYTES = 256 * 1024 * 1024
 """Payload bytes waiting for the writer before new summaries are dropped (robots resend)."""
+ROBOT_QUEUE_MAX_BYTES = 16 * 1024 * 1024
+"""The same for one robot (setting HCBENCH_ROBOT_QUEUE_MAX_BYTES): the others still get in."""
+UNKNOWN_LANE = ""
+"""The lane of messages whose key names no valid robot id (they become dead letters)."""
 BATCH_MAX_MESSAGES = 500
 BATCH_MAX_BYTES = 16 * 1024 * 1024
 TELEMETRY_DEAD_LETTER_EVERY_S = 10.0
 """A robot sending broken telemetry at 20 Hz leaves one dead letter per this many seconds."""
 HANDOFF_MAX_PENDING = 10_000
 """Events waiting for the event loop above which telemetry events are dropped."""
+STRANGERS_MAX = 1000
+"""Robot ids heard of only by signs that register nobody (liveliness tokens, assignment
+queries, telemetry shed unread) that :class:`Presence` keeps in memory; older ones are
+forgotten."""
 
 
 @dataclass
@@ -85,6 +95,8 @@ class BusCounters:
     duplicates: int = 0
     dead_letters: int = 0
     dropped_queue_full: int = 0
+    dropped_robot_budget: int = 0
+    """Summaries dropped unacked because their robot's lane was full (the robot resends)."""
     telemetry_received: int = 0
     telemetry_relayed: int = 0
     telemetry_thinned: int = 0
@@ -225,12 +237,18 @@ class Presence:
     """Which robots are connected and when each was last heard from, kept in memory and
     written to the registry.
 
-    Bus threads call :meth:`seen` (a valid message) and :meth:`connection` (a robot's
-    liveliness token appeared or went away); both only update dicts under a lock. The writer
-    thread calls :meth:`flush` about once a second, which writes the sightings and
+    Bus threads call :meth:`seen` (a valid message), :meth:`noticed` (a sign of life that
+    proves nothing: an assignment query, telemetry shed unread) and :meth:`connection` (a
+    robot's liveliness token appeared or went away); all three only update dicts under a lock.
+    The writer thread calls :meth:`flush` about once a second, which writes the sightings and
     disconnections to the registry, confirms there every robot still connected (so the
     registry, read by any instance, shows an idle robot online however long it stays silent),
     refreshes which trial each robot runs and reports robots that came online or went offline.
+
+    Only a valid message or a study protocol naming the robot adds it to the registry; anyone
+    on the bus can declare a token or query under a made-up id, so those only update robots
+    already registered. Until the registry has one, an id heard of that way is kept among at
+    most :data:`STRANGERS_MAX` in memory, and counts neither online nor offline.
     """
 
     def __init__(self, offline_after_s: float) -> None:
@@ -239,6 +257,8 @@ class Presence:
         # offline_after, so that it never looks silent between two flushes.
         self.confirm_every = self.offline_after / 4
         self._pending: dict[str, tuple[datetime, str]] = {}
+        self._registering: set[str] = set()
+        """Robots with a valid message since the last flush: registered if new."""
         self._last_seen: dict[str, datetime] = {}
         self._written: dict[str, datetime] = {}
         self._connected: set[str] = set()
@@ -246,30 +266,62 @@ class Presence:
         """Disconnections not yet written to the registry."""
         self._disconnected: set[str] = set()
         """Robots whose token went away and that sent nothing since."""
+        self._known: set[str] = set()
+        """Robots the registry holds (as of the last flush)."""
+        self._strangers: OrderedDict[str, None] = OrderedDict()
+        """Robots heard of but not registered, least recently first."""
         self._online: set[str] = set()
         self._running: dict[str, RunningTrial] = {}
         self._lock = threading.Lock()
 
     def seen(self, robot_id: str, at: datetime, channel: str) -> None:
+        """A valid message from the robot: the next flush registers it if it is new."""
+        if not is_robot_id(robot_id):
+            return
         with self._lock:
-            self._pending[robot_id] = (at, channel)
-            self._last_seen[robot_id] = at
-            self._disconnected.discard(robot_id)
-            self._gone.discard(robot_id)
+            self._registering.add(robot_id)
+            self._strangers.pop(robot_id, None)
+            self._heard(robot_id, at, channel)
+
+    def noticed(self, robot_id: str, at: datetime, channel: str) -> None:
+        """A sign of life that registers nobody; it updates the robot if registered."""
+        if not is_robot_id(robot_id):
+            return
+        with self._lock:
+            self._remember_stranger(robot_id)
+            self._heard(robot_id, at, channel)
 
     def connection(self, robot_id: str, *, alive: bool, at: datetime) -> None:
         """A robot's liveliness token appeared (``alive``) or went away."""
+        if not is_robot_id(robot_id):
+            return
         with self._lock:
+            self._remember_stranger(robot_id)
             if alive:
                 self._connected.add(robot_id)
-                self._pending[robot_id] = (at, CONNECTED)
-                self._last_seen[robot_id] = at
-                self._disconnected.discard(robot_id)
-                self._gone.discard(robot_id)
+                self._heard(robot_id, at, CONNECTED)
             else:
                 self._connected.discard(robot_id)
                 self._disconnected.add(robot_id)
                 self._gone.add(robot_id)
+
+    def _heard(self, robot_id: str, at: datetime, channel: str) -> None:
+        self._pending[robot_id] = (at, channel)
+        self._last_seen[robot_id] = at
+        self._disconnected.discard(robot_id)
+        self._gone.discard(robot_id)
+
+    def _remember_stranger(self, robot_id: str) -> None:
+        if robot_id in self._known or robot_id in self._registering:
+            return
+        self._strangers[robot_id] = None
+        self._strangers.move_to_end(robot_id)
+        while len(self._strangers) > STRANGERS_MAX:
+            forgotten, _ = self._strangers.popitem(last=False)
+            for times in (self._pending, self._last_seen, self._written):
+                times.pop(forgotten, None)
+            for robots in (self._connected, self._disconnected, self._gone):
+                robots.discard(forgotten)
 
     def trial_of(self, robot_id: str) -> RunningTrial | None:
         return self._running.get(robot_id)
@@ -279,18 +331,24 @@ class Presence:
         never = now - 2 * self.offline_after
         with self._lock:
             pending, self._pending = self._pending, {}
+            registering, self._registering = self._registering, set()
             gone, self._gone = self._gone, set()
             for robot_id in self._connected - pending.keys():
                 if now - self._written.get(robot_id, never) >= self.confirm_every:
                     pending[robot_id] = (now, CONNECTED)
                     self._last_seen[robot_id] = now
-        record_presence(session, pending)
+        registered = record_presence(session, pending, registering=registering)
         record_disconnections(session, gone)
         with self._lock:
+            self._known |= registered
+            for robot_id in registered:
+                self._strangers.pop(robot_id, None)
             for robot_id, (at, _channel) in pending.items():
-                self._written[robot_id] = max(at, self._written.get(robot_id, at))
-            last_seen = dict(self._last_seen)
-            connected, disconnected = set(self._connected), set(self._disconnected)
+                if robot_id in self._known or robot_id in self._strangers:
+                    self._written[robot_id] = max(at, self._written.get(robot_id, at))
+            known = set(self._known)
+            last_seen = {r: at for r, at in self._last_seen.items() if r in known}
+            connected, disconnected = self._connected & known, self._disconnected & known
         self._running = running_trials(session)
         heard = {robot for robot, at in last_seen.items() if now - at <= self.offline_after}
         online = connected | (heard - disconnected)
@@ -346,17 +404,10 @@ class LivelinessWatch:
 
 
 class SummaryIngest:
-    """The Zenoh callback for summaries: copy the payload, queue it, return."""
+    """The Zenoh callback for summaries: copy the payload, queue it in its robot's lane, return."""
 
-    def __init__(
-        self,
-        work: queue.SimpleQueue[Any],
-        budget: ByteBudget,
-        counters: BusCounters,
-        max_bytes: int,
-    ) -> None:
-        self._work, self._budget, self._counters = work, budget, counters
-        self._max_bytes = max_bytes
+    def __init__(self, work: SummaryQueue, counters: BusCounters, max_bytes: int) -> None:
+        self._work, self._counters, self._max_bytes = work, counters, max_bytes
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -366,10 +417,8 @@ class SummaryIngest:
             raw = payload.to_bytes()
             if size > self._max_bytes:
                 raw = raw[:DEAD_LETTER_RAW_BYTES]  # it will be refused: keep only the start
-            if not self._budget.take(len(raw)):
-                self._counters.dropped_queue_full += 1
-                return
-            self._work.put(RawMessage(str(sample.key_expr), raw, size, utcnow()))
+            # Over a budget it is dropped unacked (and counted): the robot sends it again.
+            self._work.offer(RawMessage(str(sample.key_expr), raw, size, utcnow()))
         except Exception:  # never raise into Zenoh's thread
             logger.exception("could not queue a robot summary")
 
@@ -395,6 +444,100 @@ class ByteBudget:
         with self._lock:
             self.used = max(0, self.used - size)
             self.queued = max(0, self.queued - 1)
+
+
+class SummaryQueue:
+    """The messages waiting for the writer: a lane per robot, served in turn.
+
+    Zenoh's threads :meth:`offer` messages; the writer thread takes a :meth:`next_batch` and
+    gives its bytes back with :meth:`done` once it is stored. A message costs its bytes on the
+    shared ``budget`` (whose depth the load shedder reads) and on its robot's lane, which holds
+    at most ``robot_max_bytes`` (and always one message, however large). Beyond either, the
+    message is dropped unacked and counted, and the robot resends it later; the other robots'
+    messages still get in. A batch takes one message from each lane in turn, so one robot's
+    large summaries never hold up another robot's small one. Thread-safe.
+    """
+
+    def __init__(
+        self,
+        keys: RobotKeys,
+        budget: ByteBudget,
+        counters: BusCounters,
+        robot_max_bytes: int = ROBOT_QUEUE_MAX_BYTES,
+    ) -> None:
+        self.budget, self.robot_max_bytes = budget, robot_max_bytes
+        self._keys, self._counters = keys, counters
+        self._lanes: OrderedDict[str, deque[Any]] = OrderedDict()
+        """Robot id -> its waiting messages; the next lane to serve first."""
+        self._held: dict[str, int] = {}
+        """Robot id -> bytes of its messages waiting or being stored."""
+        self._stopping = False
+        self._changed = threading.Condition()
+
+    def lane_of(self, item: Any) -> str:
+        """The robot whose lane a message goes in (:data:`UNKNOWN_LANE` if the key names none)."""
+        if isinstance(item, RejectedMessage):
+            robot_id = item.robot_id
+        else:
+            parsed = self._keys.parse(item.key)
+            robot_id = parsed.robot_id if parsed is not None else None
+        return robot_id if robot_id is not None and is_robot_id(robot_id) else UNKNOWN_LANE
+
+    def offer(self, item: RawMessage | RejectedMessage) -> bool:
+        """Queue a message; False (and counted) when its robot's or the shared budget is spent."""
+        lane, size = self.lane_of(item), _size(item)
+        with self._changed:
+            held = self._held.get(lane, 0)
+            if held and held + size > self.robot_max_bytes:
+                self._counters.dropped_robot_budget += 1
+                return False
+            if not self.budget.take(size):
+                self._counters.dropped_queue_full += 1
+                return False
+            self._held[lane] = held + size
+            self._lanes.setdefault(lane, deque()).append(item)
+            self._changed.notify()
+        return True
+
+    def next_batch(
+        self, timeout: float, max_messages: int, max_bytes: int
+    ) -> tuple[list[Any], bool]:
+        """Up to ``max_messages`` messages (and about ``max_bytes``), one from each lane in
+        turn, waiting up to ``timeout`` for the first; True once :meth:`stop` was called and
+        nothing is left after this batch."""
+        with self._changed:
+            self._changed.wait_for(lambda: self._lanes or self._stopping, timeout)
+            batch: list[Any] = []
+            size = 0
+            while self._lanes and len(batch) < max_messages and size < max_bytes:
+                lane = next(iter(self._lanes))
+                waiting = self._lanes[lane]
+                item = waiting.popleft()
+                if waiting:
+                    self._lanes.move_to_end(lane)  # the other lanes first
+                else:
+                    del self._lanes[lane]
+                batch.append(item)
+                size += _size(item)
+            return batch, self._stopping and not self._lanes
+
+    def done(self, batch: list[Any]) -> None:
+        """The batch is stored (or given up): its bytes leave both budgets."""
+        with self._changed:
+            for item in batch:
+                lane, size = self.lane_of(item), _size(item)
+                left = self._held.get(lane, 0) - size
+                if left > 0:
+                    self._held[lane] = left
+                else:
+                    self._held.pop(lane, None)
+                self.budget.give_back(size)
+
+    def stop(self) -> None:
+        """The writer stores what is queued, then stops."""
+        with self._changed:
+            self._stopping = True
+            self._changed.notify_all()
 
 
 class LoadShedder:
@@ -462,9 +605,6 @@ class LoadShedder:
         }
 
 
-_STOP = object()
-
-
 class SummaryWriter:
     """A thread that stores queued messages in batches, then acks them and reports events."""
 
@@ -473,8 +613,7 @@ class SummaryWriter:
         *,
         engine: sa.Engine,
         keys: RobotKeys,
-        work: queue.SimpleQueue[Any],
-        budget: ByteBudget,
+        work: SummaryQueue,
         counters: BusCounters,
         presence: Presence,
         max_bytes: int,
@@ -482,7 +621,7 @@ class SummaryWriter:
         on_events: Callable[[list[Event]], None],
         flush_every_s: float = 1.0,
     ) -> None:
-        self._engine, self._keys, self._work, self._budget = engine, keys, work, budget
+        self._engine, self._keys, self._work = engine, keys, work
         self._counters, self._presence, self._max_bytes = counters, presence, max_bytes
         self._on_outcomes, self._on_events = on_outcomes, on_events
         self._flush_every_s = flush_every_s
@@ -494,34 +633,14 @@ class SummaryWriter:
 
     def stop(self) -> None:
         """Store what is queued, then stop."""
-        self._work.put(_STOP)
+        self._work.stop()
         self._thread.join(timeout=30)
-
-    def _next_batch(self, timeout: float) -> tuple[list[Any], bool]:
-        try:
-            first = self._work.get(timeout=timeout)
-        except queue.Empty:
-            return [], False
-        if first is _STOP:
-            return [], True
-        batch, size = [first], _size(first)
-        while len(batch) < BATCH_MAX_MESSAGES and size < BATCH_MAX_BYTES:
-            try:
-                item = self._work.get_nowait()
-            except queue.Empty:
-                break
-            if item is _STOP:
-                self._work.put(_STOP)  # finish this batch, then stop
-                break
-            batch.append(item)
-            size += _size(item)
-        return batch, False
 
     def _run(self) -> None:
         next_flush = time.monotonic()
         while True:
             wait = max(0.0, next_flush - time.monotonic())
-            batch, stopping = self._next_batch(timeout=wait)
+            batch, stopping = self._work.next_batch(wait, BATCH_MAX_MESSAGES, BATCH_MAX_BYTES)
             if batch:
                 try:
                     self._store(batch)
@@ -529,8 +648,7 @@ class SummaryWriter:
                     logger.exception("could not store %d robot messages", len(batch))
                 finally:
                     # Only now is the batch off the books: until stored it still waits.
-                    for item in batch:
-                        self._budget.give_back(_size(item))
+                    self._work.done(batch)
             if stopping or time.monotonic() >= next_flush:
                 self._flush_presence()
                 next_flush = time.monotonic() + self._flush_every_s
@@ -548,10 +666,14 @@ class SummaryWriter:
             )
             if isinstance(decoded, IncomingSummary):
                 summaries.append(decoded)
-                self._presence.seen(decoded.message.robot_id, decoded.received_at, "summary")
             else:
                 refused.append(decoded)
         outcomes = self._commit(summaries, refused)
+        # A summary stored (or a copy of a stored one) registers its robot; a refused one not.
+        kept = {o.message_id for o in outcomes if o.outcome != "rejected"}
+        for item in summaries:
+            if str(item.message.message_id) in kept:
+                self._presence.seen(item.message.robot_id, item.received_at, "summary")
         for outcome in outcomes:
             self._count(outcome)
         try:
@@ -562,7 +684,20 @@ class SummaryWriter:
     def _commit(
         self, summaries: list[IncomingSummary], refused: list[RejectedMessage]
     ) -> list[SummaryOutcome]:
-        """Store the batch in one transaction; retry while the database is unreachable."""
+        """Store the batch in one transaction, or in parts if the database refuses it."""
+        try:
+            return self._transaction(summaries, refused)
+        except Exception as exc:
+            # One message the database refuses (or a copy another server instance stored
+            # meanwhile) must not sink the batch.
+            items: list[IncomingSummary | RejectedMessage] = [*refused, *summaries]
+            logger.debug("batch of %d refused; storing it in halves", len(items), exc_info=True)
+            return self._commit_refused(items, exc)
+
+    def _transaction(
+        self, summaries: list[IncomingSummary], refused: list[RejectedMessage]
+    ) -> list[SummaryOutcome]:
+        """One transaction, retried while the database is unreachable; other errors raise."""
         delay = 0.1
         while True:
             try:
@@ -576,47 +711,56 @@ class SummaryWriter:
                 logger.warning("%s; retrying in %.1f s", self.error, delay)
                 time.sleep(delay)
                 delay = min(delay * 2, 5.0)
-            except Exception:
-                # One message the database refuses (or a copy another server instance stored
-                # meanwhile) must not sink the batch: store them one by one.
-                logger.debug("batch refused; storing one by one", exc_info=True)
-                return self._commit_one_by_one(summaries, refused)
 
-    def _commit_one_by_one(
-        self, summaries: list[IncomingSummary], refused: list[RejectedMessage]
+    def _commit_refused(
+        self, items: list[IncomingSummary | RejectedMessage], error: Exception
     ) -> list[SummaryOutcome]:
-        outcomes = []
-        for letter in refused:
-            outcomes.extend(self._commit_single(rejected=[letter]))
-        for item in summaries:
+        """Store messages whose transaction the database refused: each half in its own, and
+        the same again for a half that is refused, so that k bad messages among n cost about
+        2 k log2(n) transactions rather than n. A summary refused alone becomes a dead letter.
+        """
+        if len(items) == 1:
+            return self._commit_alone(items[0], error)
+        middle = len(items) // 2
+        outcomes: list[SummaryOutcome] = []
+        for half in (items[:middle], items[middle:]):
             try:
-                outcomes.extend(self._commit_single(summaries=[item]))
+                outcomes.extend(self._transaction(*split_batch(half)))
             except Exception as exc:
-                logger.exception("could not store summary %s", item.message.message_id)
-                cause = getattr(exc, "orig", None) or exc  # what the database driver said
-                raw = item.text.encode()
-                letter = rejected(
-                    item.key,
-                    "summary",
-                    f"the server could not store this summary ({cause.__class__.__name__}: "
-                    f"{cause}); it is kept here for the experimenter",
-                    raw,
-                    len(raw),
-                    item.received_at,
-                    robot_id=item.message.robot_id,
-                    message_id=str(item.message.message_id),
-                )
-                outcomes.extend(self._commit_single(rejected=[letter]))
+                outcomes.extend(self._commit_refused(half, exc))
         return outcomes
 
-    def _commit_single(self, **batch: Any) -> list[SummaryOutcome]:
-        try:
-            with session_scope(self._engine) as session:
-                return store_incoming(session, **batch)
-        except sa.exc.IntegrityError:
+    def _commit_alone(
+        self, item: IncomingSummary | RejectedMessage, error: Exception
+    ) -> list[SummaryOutcome]:
+        if isinstance(error, sa.exc.IntegrityError):
             # Another instance stored this message id meanwhile: now it is a duplicate.
-            with session_scope(self._engine) as session:
-                return store_incoming(session, **batch)
+            try:
+                return self._transaction(*split_batch([item]))
+            except Exception as exc:
+                error = exc
+        if isinstance(item, RejectedMessage):
+            logger.error("could not store a dead letter (%s): %s", item.reason, error)
+            return []
+        logger.warning("could not store summary %s: %s", item.message.message_id, error)
+        cause = getattr(error, "orig", None) or error  # what the database driver said
+        raw = item.text.encode()
+        letter = rejected(
+            item.key,
+            "summary",
+            f"the server could not store this summary ({cause.__class__.__name__}: "
+            f"{cause}); it is kept here for the experimenter",
+            raw,
+            len(raw),
+            item.received_at,
+            robot_id=item.message.robot_id,
+            message_id=str(item.message.message_id),
+        )
+        try:
+            return self._transaction([], [letter])
+        except Exception:
+            logger.exception("could not store the dead letter of summary %s", letter.message_id)
+            return []
 
     def _count(self, outcome: SummaryOutcome) -> None:
         if outcome.outcome == "rejected":
@@ -637,6 +781,15 @@ class SummaryWriter:
             return
         if events:
             self._on_events(events)
+
+
+def split_batch(
+    items: list[IncomingSummary | RejectedMessage],
+) -> tuple[list[IncomingSummary], list[RejectedMessage]]:
+    """The summaries and the dead letters of a batch, as :func:`store_incoming` takes them."""
+    summaries = [item for item in items if isinstance(item, IncomingSummary)]
+    refused = [item for item in items if isinstance(item, RejectedMessage)]
+    return summaries, refused
 
 
 def _size(item: Any) -> int:
@@ -673,10 +826,11 @@ class TelemetryRelay:
     def _relay(self, key: str, payload: zenoh.ZBytes) -> None:
         self._counters.telemetry_received += 1
         if self._shedder is not None and self._shedder.shed_telemetry():
-            # Behind on storing summaries: drop positions unread, but keep the robot online.
+            # Behind on storing summaries: drop positions unread, but keep a registered robot
+            # online (unread, the message proves nothing: it registers nobody).
             parsed = self._keys.parse(key)
-            if parsed is not None and is_robot_id(parsed.robot_id):
-                self._presence.seen(parsed.robot_id, utcnow(), "telemetry")
+            if parsed is not None and parsed.channel == "telemetry":
+                self._presence.noticed(parsed.robot_id, utcnow(), "telemetry")
             return
         now, size = utcnow(), len(payload)
         raw = payload.to_bytes()
@@ -716,6 +870,12 @@ class TelemetryRelay:
         clock, source = time.monotonic(), robot_id or key
         if clock - self._last_dead_letter.get(source, -1e9) < TELEMETRY_DEAD_LETTER_EVERY_S:
             return
+        if len(self._last_dead_letter) >= STRANGERS_MAX:  # keys can be anything: bounded
+            self._last_dead_letter = {
+                k: t
+                for k, t in self._last_dead_letter.items()
+                if clock - t < TELEMETRY_DEAD_LETTER_EVERY_S
+            }
         self._last_dead_letter[source] = clock
         self._dead_letters(rejected(key, "telemetry", reason, raw, size, at, robot_id=robot_id))
 
@@ -741,7 +901,7 @@ class AssignmentResponder:
                 self._counters.assignment_queries += 1
                 key = str(query.key_expr)
                 robot_id = robot_of_key(self._keys, key, "assignment")
-                self._presence.seen(robot_id, utcnow(), "assignment")
+                self._presence.noticed(robot_id, utcnow(), "assignment")
                 with session_scope(self._engine) as session:
                     trial = assignment_for(session, robot_id)
                 answer = AssignmentMessage(robot_id=robot_id, trial=trial)

@@ -6,7 +6,7 @@ The tables' timestamp columns default to :func:`hcbench_wire.clock.utcnow`, the 
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import sqlalchemy as sa
 from sqlmodel import SQLModel
@@ -45,3 +45,13 @@ class UTCDateTime(sa.TypeDecorator[datetime]):
         if value.tzinfo is None:
             return value.replace(tzinfo=UTC)
         return value.astimezone(UTC)
+
+
+Item = TypeVar("Item")
+
+
+class Page(NamedTuple, Generic[Item]):
+    """One page of a listing and how many rows match in all (the X-Total-Count header)."""
+
+    items: list[Item]
+    total: int

@@ -68,6 +68,9 @@ class RobotSummary(SQLModel, table=True):
     v_max_mps: float
     people: list[dict[str, Any]] = Field(default_factory=list, sa_type=sa.JSON)
     near_speed_samples_mps: list[float] = Field(default_factory=list, sa_type=sa.JSON)
+    # len(near_speed_samples_mps), kept by _count_speed_samples below: listings count the
+    # samples without loading them.
+    near_speed_sample_count: int = Field(default=0, sa_column_kwargs={"server_default": "0"})
     has_trajectory: bool = False
     # Recomputed by the server from the trajectory with the study's D_safe and D_social, and
     # the reported figures that differ from it beyond the documented tolerances.
@@ -75,6 +78,16 @@ class RobotSummary(SQLModel, table=True):
     disagreements: list[dict[str, Any]] = Field(default_factory=list, sa_type=sa.JSON)
     payload_sha256: str = Field(sa_type=sa.String(64))
     raw_payload: str = Field(sa_type=sa.Text)
+
+
+@sa.event.listens_for(RobotSummary, "before_insert")
+@sa.event.listens_for(RobotSummary, "before_update")
+def _count_speed_samples(_mapper: object, _connection: object, summary: RobotSummary) -> None:
+    # Every ORM write of a summary (the bus, demo data, bundle imports) keeps the count; an
+    # update recounts only when the list was replaced, so it never loads a deferred list.
+    state = sa.inspect(summary)
+    if state.pending or state.attrs.near_speed_samples_mps.history.added:
+        summary.near_speed_sample_count = len(summary.near_speed_samples_mps)
 
 
 class RobotDeadLetter(SQLModel, table=True):

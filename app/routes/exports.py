@@ -10,8 +10,15 @@ from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
-from app.deps import EngineDep, ExperimenterUser, SessionDep, StudyDep, ViewerUser
-from app.errors import ERROR_RESPONSES, InvalidInput
+from app.deps import (
+    EngineDep,
+    ExperimenterUser,
+    SessionDep,
+    StudyDep,
+    UploadSlotDep,
+    ViewerUser,
+)
+from app.errors import ERROR_RESPONSES, ErrorResponse, InvalidInput
 from app.models.study import StudyPublic
 from app.services import (
     bundles as bundle_service,
@@ -19,6 +26,9 @@ from app.services import (
     studies as study_service,
 )
 from app.services.frame_loader import protocol_sha256
+
+#: The part of an upload kept in memory; the rest goes to a temporary file.
+UPLOAD_SPOOL_BYTES = 1 << 20
 
 router = APIRouter(prefix="/api/studies", tags=["exports"], responses=ERROR_RESPONSES)
 
@@ -48,11 +58,19 @@ def export_bundle(engine: EngineDep, _user: ViewerUser, study: StudyDep) -> Stre
     "/import",
     status_code=201,
     summary="Create a study from a bundle: its protocol (mode=protocol) or with its data",
+    responses={
+        429: {
+            "model": ErrorResponse,
+            "description": "HCBENCH_MAX_CONCURRENT_UPLOADS imports are being read: wait "
+            "Retry-After seconds",
+        }
+    },
 )
 async def import_bundle(
     request: Request,
     db: SessionDep,
     user: ExperimenterUser,
+    _slot: UploadSlotDep,
     mode: Annotated[
         Literal["protocol", "data"],
         Query(description="protocol: a new study with the protocol only; data: with its data"),
@@ -70,21 +88,34 @@ async def import_bundle(
 
 
 async def _uploaded_bundle(request: Request) -> IO[bytes]:
-    """The zip from a multipart form (field ``bundle``) or the raw request body."""
+    """The zip from a multipart form (field ``bundle``) or the raw request body, on disk.
+
+    Called once the user is known (the dependencies ran) and holds an upload place. The body
+    streams into a temporary file (the system's, ``TMPDIR``), never more than
+    ``UPLOAD_SPOOL_BYTES`` of it in memory; BodySizeLimitMiddleware stops it at
+    HCBENCH_MAX_BUNDLE_BYTES with 413.
+    """
     content_type = request.headers.get("content-type", "")
     if content_type.startswith("multipart/form-data"):
-        form = await request.form()
+        # Starlette spools each file part to disk past 1 MiB; other fields stay small.
+        form = await request.form(max_files=1, max_fields=10)
         upload = form.get("bundle")
         if not isinstance(upload, UploadFile):
+            await form.close()
             raise InvalidInput(
                 "Send the bundle as the form field 'bundle' (curl -F bundle=@demo-bundle.zip), "
                 "or as the raw body with Content-Type: application/zip."
             )
         return upload.file
-    spool = tempfile.SpooledTemporaryFile(max_size=64 * 2**20)  # noqa: SIM115 - closed by caller
-    async for chunk in request.stream():
-        spool.write(chunk)
+    spool = tempfile.SpooledTemporaryFile(max_size=UPLOAD_SPOOL_BYTES)  # noqa: SIM115 - caller closes
+    try:
+        async for chunk in request.stream():
+            spool.write(chunk)
+    except BaseException:
+        spool.close()
+        raise
     if spool.tell() == 0:
+        spool.close()
         raise InvalidInput(
             "The request has no body: send the bundle.zip (curl --data-binary @demo-bundle.zip "
             "-H 'Content-Type: application/zip')."

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Response
 from fastapi.responses import JSONResponse
 
 from app import flows
@@ -13,6 +13,7 @@ from app.deps import (
     EventsDep,
     ExperimenterUser,
     ResponseDep,
+    RowOffset,
     SessionDep,
     SettingsDep,
     StudyDep,
@@ -78,17 +79,26 @@ def enter_paper_response(
     return JSONResponse(public.model_dump(mode="json"), status_code=201 if created else 200)
 
 
-@router.get("/responses", summary="Submitted questionnaires with factor scores")
+@router.get(
+    "/responses",
+    summary="Submitted questionnaires with factor scores (X-Total-Count: how many match)",
+)
 def list_responses(
     db: SessionDep,
     _user: ViewerUser,
     study: StudyDep,
+    response: Response,
     session_id: Annotated[int | None, Query(ge=1, le=MAX_ROW_ID)] = None,
+    limit: Annotated[
+        int, Query(ge=1, le=1000, description="at most this many, oldest first")
+    ] = 100,
+    offset: RowOffset = 0,
 ) -> list[ResponsePublic]:
-    return [
-        questionnaire_service.response_public(db, study=study, response=r)
-        for r in questionnaire_service.list_responses(db, study=study, session_id=session_id)
-    ]
+    page = questionnaire_service.list_responses(
+        db, study=study, session_id=session_id, limit=limit, offset=offset
+    )
+    response.headers["X-Total-Count"] = str(page.total)
+    return page.items
 
 
 @router.get("/responses/{response_id}", summary="One submitted questionnaire")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Response
 
 from app import flows
 from app.deps import (
@@ -35,26 +35,53 @@ Limit = Annotated[int, Query(ge=1, le=1000, description="at most this many, newe
 Offset = RowOffset
 
 
-@router.get("/robots", summary="Robots: last seen, online or offline, current trial")
-def list_robots(session: SessionDep, settings: SettingsDep, _user: ViewerUser) -> list[RobotPublic]:
-    return robot_service.list_robots(
-        session, now=utcnow(), offline_after_s=settings.robot_offline_after_s
+RobotsLimit = Annotated[int, Query(ge=1, le=1000, description="at most this many, by robot id")]
+
+
+@router.get(
+    "/robots",
+    summary="Robots: last seen, online or offline, current trial (X-Total-Count: how many)",
+)
+def list_robots(
+    session: SessionDep,
+    settings: SettingsDep,
+    _user: ViewerUser,
+    response: Response,
+    robot: Annotated[str | None, Query(description="only this robot id")] = None,
+    limit: RobotsLimit = 100,
+    offset: Offset = 0,
+) -> list[RobotPublic]:
+    page = robot_service.robots_page(
+        session,
+        now=utcnow(),
+        offline_after_s=settings.robot_offline_after_s,
+        robot=robot,
+        limit=limit,
+        offset=offset,
     )
+    response.headers["X-Total-Count"] = str(page.total)
+    return page.items
 
 
-@router.get("/robot-summaries", summary="Every stored robot summary, assigned or not")
+@router.get(
+    "/robot-summaries",
+    summary="Every stored robot summary, assigned or not (X-Total-Count: how many match)",
+)
 def list_summaries(
     session: SessionDep,
     _user: ViewerUser,
+    response: Response,
     robot: str | None = None,
     study: Annotated[str | None, Query(description="study slug")] = None,
     status: SummaryStatus | None = None,
     limit: Limit = 100,
     offset: Offset = 0,
 ) -> list[RobotSummaryPublic]:
-    return robot_summaries.list_summaries(
+    page = robot_summaries.list_summaries(
         session, robot=robot, study=study, status=status, limit=limit, offset=offset
     )
+    response.headers["X-Total-Count"] = str(page.total)
+    return page.items
 
 
 @router.get("/robot-summaries/{summary_id}", summary="One robot summary")

@@ -13,18 +13,20 @@ Layout (docs/export-codebook.md, "The bundle")::
 protocol only; ``mode="data"`` with its participants, visits, trials, responses, answers and
 robot summaries as well (through :func:`app.services.frame_writer.write_study_frames`), so its
 statistics are those of the bundle. Unsafe or damaged bundles are refused before anything is
-written: paths outside the bundle, oversized members, missing or unreadable members, a file
+written: paths outside the bundle, oversized members, members packed like a zip bomb (over
+100:1) or unpacking to more than they declare, missing or unreadable members, a file
 whose SHA-256 differs from the manifest, a protocol whose hash differs from the one recorded.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import posixpath
+import struct
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import IO, Any, Literal
@@ -46,6 +48,9 @@ from app.services.studies import create_study_with_protocol
 
 __all__ = [
     "BUNDLE_SCHEMA",
+    "MAX_COMPRESSION_RATIO",
+    "MAX_JSON_MEMBER_BYTES",
+    "MAX_MEMBERS",
     "MAX_MEMBER_BYTES",
     "MAX_TOTAL_BYTES",
     "build_bundle",
@@ -57,6 +62,15 @@ BUNDLE_SCHEMA = "hcbench.bundle/1"
 #: Largest uncompressed member and whole bundle accepted on import (zip bombs stop here).
 MAX_MEMBER_BYTES = 512 * 2**20
 MAX_TOTAL_BYTES = 2 * 2**30
+#: JSON members (manifest, protocol, codebook, statistics) are parsed whole: kept small.
+MAX_JSON_MEMBER_BYTES = 16 * 2**20
+#: Deflate packs text 3 to 20 times; a member packed over 100 times is a zip bomb.
+MAX_COMPRESSION_RATIO = 100
+#: Below this a member may be packed as tightly as it likes: it cannot hurt.
+RATIO_CHECKED_ABOVE_BYTES = 2**20
+#: A bundle has about twenty members; its central directory is read whole before anything.
+MAX_MEMBERS = 1000
+_READ_CHUNK_BYTES = 2**20
 DATA_DIR = "data"
 # The datasets a data import needs; the others (allocation, audit, robot-summaries) are for
 # reading and are recreated by the import itself.
@@ -141,13 +155,71 @@ def _safe_name(name: str) -> bool:
     return ".." not in parts and posixpath.normpath(name) == name.rstrip("/")
 
 
+def member_limit(name: str) -> int:
+    """The most bytes a member may unpack to: JSON is parsed whole, so it gets less."""
+    if name.endswith(".json"):
+        return min(MAX_JSON_MEMBER_BYTES, MAX_MEMBER_BYTES)
+    return MAX_MEMBER_BYTES
+
+
+def _check_directory(data: IO[bytes]) -> None:
+    """Refuse a zip whose central directory alone would be large, before parsing it."""
+    end = zipfile._EndRecData(data)  # type: ignore[attr-defined]  # stdlib, stable since 2.x
+    data.seek(0)
+    if end is None:
+        return  # ZipFile says "not a zip file" next
+    entries, directory_bytes = end[zipfile._ECD_ENTRIES_TOTAL], end[zipfile._ECD_SIZE]  # type: ignore[attr-defined]
+    if entries > MAX_MEMBERS or directory_bytes > MAX_MEMBERS * 1024:
+        raise InvalidInput(
+            f"The bundle lists {entries} members ({directory_bytes} bytes of directory), over "
+            f"the limit of {MAX_MEMBERS}: it is not a bundle made by hcbench; refused."
+        )
+
+
+def _check_sizes(infos: list[zipfile.ZipInfo]) -> None:
+    """Declared sizes within the limits, and no member packed like a zip bomb."""
+    total = 0
+    for info in infos:
+        ratio = info.file_size / max(info.compress_size, 1)
+        if info.file_size > RATIO_CHECKED_ABOVE_BYTES and ratio > MAX_COMPRESSION_RATIO:
+            raise InvalidInput(
+                f"Bundle member {info.filename} packs {info.file_size} bytes into "
+                f"{info.compress_size} (a ratio of {ratio:.0f}:1, over the limit of "
+                f"{MAX_COMPRESSION_RATIO}:1): refused as a zip bomb. Send a bundle made by "
+                "hcbench, unchanged."
+            )
+        limit = member_limit(info.filename)
+        if info.file_size > limit:
+            raise PayloadTooLarge(
+                f"Bundle member {info.filename} unpacks to {info.file_size} bytes, over the "
+                f"limit of {limit} for it; refused."
+            )
+        if info.compress_type == zipfile.ZIP_STORED and info.compress_size != info.file_size:
+            raise InvalidInput(
+                f"Bundle member {info.filename} is stored uncompressed but declares "
+                f"{info.compress_size} bytes packed and {info.file_size} unpacked: the bundle "
+                "is damaged. Export it again."
+            )
+        total += info.file_size
+    if total > MAX_TOTAL_BYTES:
+        raise PayloadTooLarge(
+            f"The bundle unpacks to {total} bytes, over the limit of {MAX_TOTAL_BYTES}."
+        )
+
+
 class _Bundle:
-    """The checked members of an uploaded zip: names are safe, sizes bounded, hashes right."""
+    """The checked members of an uploaded zip: names are safe, sizes bounded, hashes right.
+
+    Sizes are checked twice: the declared ones (and their compression ratio) before any
+    member is unpacked, and the bytes actually unpacked while reading, which may not exceed
+    the declared size nor the member's limit (declared sizes can lie).
+    """
 
     def __init__(self, data: IO[bytes]) -> None:
         try:
+            _check_directory(data)
             self.archive = zipfile.ZipFile(data)
-        except (zipfile.BadZipFile, OSError, ValueError):
+        except (zipfile.BadZipFile, OSError, ValueError, struct.error):
             raise InvalidInput(
                 "The upload is not a zip file: send the bundle.zip made by "
                 "GET /api/studies/{slug}/export/bundle.zip, unchanged."
@@ -162,18 +234,8 @@ class _Bundle:
             )
         if len(set(names)) != len(names):
             raise InvalidInput("The bundle names a member twice; refused.")
-        total = 0
-        for info in infos:
-            if info.file_size > MAX_MEMBER_BYTES:
-                raise PayloadTooLarge(
-                    f"Bundle member {info.filename} unpacks to {info.file_size} bytes, over the "
-                    f"limit of {MAX_MEMBER_BYTES}; refused."
-                )
-            total += info.file_size
-        if total > MAX_TOTAL_BYTES:
-            raise PayloadTooLarge(
-                f"The bundle unpacks to {total} bytes, over the limit of {MAX_TOTAL_BYTES}."
-            )
+        _check_sizes(infos)
+        self.infos = {info.filename: info for info in infos}
         self.names = set(names)
         self.manifest = self.json("manifest.json", checked=False)
         if self.manifest.get("schema") != BUNDLE_SCHEMA or not isinstance(
@@ -183,29 +245,47 @@ class _Bundle:
                 f"manifest.json is not an {BUNDLE_SCHEMA} manifest; use a bundle made by hcbench."
             )
 
-    def read(self, name: str, *, checked: bool = True) -> bytes:
+    def chunks(self, name: str) -> Iterator[bytes]:
+        """The member's bytes as they unpack, stopped at its declared size and its limit."""
         if name not in self.names:
             raise InvalidInput(f"The bundle has no {name}; it is incomplete. Export it again.")
+        declared = self.infos[name].file_size
+        cap = min(declared, member_limit(name))
+        unpacked = 0
         try:
             with self.archive.open(name) as member:
-                # Never trust the declared size: read at most one byte past the limit.
-                data = member.read(MAX_MEMBER_BYTES + 1)
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+                while chunk := member.read(_READ_CHUNK_BYTES):
+                    unpacked += len(chunk)
+                    if unpacked > cap:
+                        raise InvalidInput(
+                            f"Bundle member {name} unpacks to more than "
+                            + (
+                                f"its declared {declared} bytes: the bundle was altered; refused."
+                                if unpacked > declared
+                                else f"the limit of {cap} bytes for it; refused."
+                            )
+                        )
+                    yield chunk
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError, zlib.error) as exc:
             raise InvalidInput(
                 f"Bundle member {name} is damaged ({exc}); export it again."
             ) from None
-        if len(data) > MAX_MEMBER_BYTES:
-            raise PayloadTooLarge(f"Bundle member {name} unpacks to more than {MAX_MEMBER_BYTES}.")
+
+    def read(self, name: str, *, checked: bool = True) -> bytes:
+        data = b"".join(self.chunks(name))
         if checked:
-            expected = (self.manifest["files"].get(name) or {}).get("sha256")
-            if expected is None:
-                raise InvalidInput(f"manifest.json does not list {name}; the bundle was altered.")
-            if hashlib.sha256(data).hexdigest() != expected:
-                raise InvalidInput(
-                    f"{name} does not match its SHA-256 in manifest.json: the bundle was altered "
-                    "or damaged. Export it again."
-                )
+            self._check_hash(name, hashlib.sha256(data).hexdigest())
         return data
+
+    def _check_hash(self, name: str, actual: str) -> None:
+        expected = (self.manifest["files"].get(name) or {}).get("sha256")
+        if expected is None:
+            raise InvalidInput(f"manifest.json does not list {name}; the bundle was altered.")
+        if actual != expected:
+            raise InvalidInput(
+                f"{name} does not match its SHA-256 in manifest.json: the bundle was altered "
+                "or damaged. Export it again."
+            )
 
     def json(self, name: str, *, checked: bool = True) -> Any:
         try:
@@ -215,8 +295,14 @@ class _Bundle:
 
     def frame(self, dataset: str, factors: list[str]) -> pd.DataFrame:
         name = f"{DATA_DIR}/{dataset}.csv"
+        # Checked in one streaming pass, then parsed from the archive: never held as bytes.
+        digest = hashlib.sha256()
+        for chunk in self.chunks(name):
+            digest.update(chunk)
+        self._check_hash(name, digest.hexdigest())
         try:
-            frame = pd.read_csv(io.BytesIO(self.read(name)), keep_default_na=True)
+            with self.archive.open(name) as member:
+                frame = pd.read_csv(member, keep_default_na=True)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
             raise InvalidInput(f"Bundle member {name} is not a readable CSV ({exc}).") from None
         specs = export_service.dataset_columns(dataset, factors)
@@ -269,9 +355,11 @@ def import_bundle(
     ------
     InvalidInput
         The upload is not a bundle, has unsafe paths, misses or damages a member, or a hash
-        does not match; the data do not fit the protocol.
+        does not match; the data do not fit the protocol. A member is packed like a zip bomb
+        (over MAX_COMPRESSION_RATIO), or unpacks to more than it declares.
     PayloadTooLarge
-        A member (or the whole) unpacks to more than the limits.
+        A member declares more than its limit (MAX_JSON_MEMBER_BYTES for JSON, else
+        MAX_MEMBER_BYTES), or the whole more than MAX_TOTAL_BYTES.
     Conflict
         A study with the slug exists.
     """

@@ -18,7 +18,7 @@ import secrets
 import uuid
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import pandas as pd
 import sqlalchemy as sa
@@ -39,6 +39,7 @@ from app.models import (
     StudySession,
     User,
 )
+from app.models.base import Page
 from app.models.protocol import InstrumentUse
 from app.models.questionnaire import (
     AnswerPublic,
@@ -627,68 +628,175 @@ def _current_values(session: Session, answers: list[Answer]) -> dict[int, int]:
 
 
 def list_responses(
-    session: Session, *, study: Study, session_id: int | None = None
-) -> list[Response]:
-    query = select(Response).where(Response.study_id == study.id)
+    session: Session,
+    *,
+    study: Study,
+    session_id: int | None = None,
+    limit: int = 100,
+    offset: int = 0,
+) -> Page[ResponsePublic]:
+    """Submitted responses with factor scores, oldest first: one page and the number matching.
+
+    Set-based: six statements whatever the page size (count, page, blocks and participants,
+    answers, corrections, conditions), and one scoring per instrument for the whole page.
+    """
+    filters: list[Any] = [Response.study_id == study.id]
     if session_id is not None:
-        query = query.where(Response.session_id == session_id)
-    return list(session.exec(query.order_by(col(Response.submitted_at), col(Response.id))))
+        filters.append(Response.session_id == session_id)
+    total = session.exec(select(sa.func.count()).select_from(Response).where(*filters)).one()
+    query = (
+        select(Response)
+        .where(*filters)
+        .order_by(col(Response.submitted_at), col(Response.id))
+        .offset(offset)
+        .limit(limit)
+    )
+    responses = list(session.exec(query))
+    return Page(_responses_public(session, study=study, responses=responses), int(total))
 
 
 def response_public(session: Session, *, study: Study, response: Response) -> ResponsePublic:
-    instrument_id, version = response.instrument.split("/", 1)
-    instrument = load_instrument(instrument_id, version)
-    factors = item_factor_map(instrument)
-    answers = list(session.exec(select(Answer).where(Answer.response_id == response.id)))
-    corrected = _current_values(session, answers)
-    block = session.get(SessionBlock, response.block_id)
-    visit = session.get(StudySession, response.session_id)
-    assert block is not None and visit is not None and response.id is not None
-    participant = session.get(Participant, visit.participant_id)
-    condition = conditions_by_id(session, study)[block.condition_id]
-    frame = pd.DataFrame(
-        [
-            {"response_id": response.id, "item": a.item, "value": corrected.get(a.id, a.value)}
-            for a in answers
-        ]
+    (public,) = _responses_public(session, study=study, responses=[response])
+    return public
+
+
+@dataclass(frozen=True)
+class _ResponsePlace:
+    block_index: int
+    condition_id: int
+    participant: str
+
+
+def _response_places(session: Session, ids: list[int]) -> dict[int, _ResponsePlace]:
+    """Response id -> its block's index and condition, and its participant's code."""
+    query = (
+        select(Response.id, SessionBlock.block_index, SessionBlock.condition_id, Participant.code)
+        .join(SessionBlock, col(SessionBlock.id) == col(Response.block_id))
+        .join(StudySession, col(StudySession.id) == col(Response.session_id))
+        .outerjoin(Participant, col(Participant.id) == col(StudySession.participant_id))
+        .where(col(Response.id).in_(ids))
     )
-    scored = factor_scores(
-        frame,
-        factors,
-        scale_min=instrument.scale.min,
-        scale_max=instrument.scale.max,
-        reverse_items=reverse_keyed_items(instrument),
-    )
-    scores = {
-        row.factor: {"score": float(row.score), "score_norm": float(row.score_norm)}
-        for row in scored.itertuples()
+    return {
+        response_id: _ResponsePlace(block_index, condition_id, code or "?")
+        for response_id, block_index, condition_id, code in session.exec(query)
     }
-    order = {item: i for i, item in enumerate(i.id for i in instrument.items)}
-    return ResponsePublic(
-        id=response.id,
-        client_id=response.client_id,
-        session_id=response.session_id,
-        block_id=response.block_id,
-        block_index=block.block_index,
-        participant=participant.code if participant else "?",
-        condition=condition.code,
-        instrument=response.instrument,
-        language=response.language,
-        source=response.source,
-        item_order_seed=response.item_order_seed,
-        item_order=response.item_order,
-        total_time_s=response.total_time_s,
-        submitted_at=response.submitted_at,
-        scores=scores,
-        answers=[
-            AnswerPublic(
-                item=a.item,
-                factor=factors[a.item],
-                value=corrected.get(a.id, a.value),
-                original_value=a.value,
-                corrected=a.id in corrected,
-                item_time_ms=a.item_time_ms,
-            )
-            for a in sorted(answers, key=lambda a: order.get(a.item, 0))
-        ],
+
+
+class _StoredAnswer(NamedTuple):
+    id: int
+    item: str
+    value: int
+    item_time_ms: int | None
+
+
+def _answers_by_response(session: Session, ids: list[int]) -> dict[int, list[_StoredAnswer]]:
+    """Response id -> its answers, read as plain rows (a page may hold 18,000 of them)."""
+    by_response: dict[int, list[_StoredAnswer]] = {i: [] for i in ids}
+    query = (
+        select(Answer.response_id, Answer.id, Answer.item, Answer.value, Answer.item_time_ms)
+        .where(col(Answer.response_id).in_(ids))
+        .order_by(col(Answer.response_id), col(Answer.id))
     )
+    for response_id, *answer in session.exec(query):
+        by_response[response_id].append(_StoredAnswer(*answer))
+    return by_response
+
+
+def _corrected_values(session: Session, ids: list[int]) -> dict[int, int]:
+    """Answer id -> latest corrected value, for the corrected answers of these responses."""
+    query = (
+        select(AnswerCorrection.answer_id, AnswerCorrection.new_value)
+        .join(Answer, col(Answer.id) == col(AnswerCorrection.answer_id))
+        .where(col(Answer.response_id).in_(ids))
+        .order_by(col(AnswerCorrection.corrected_at), col(AnswerCorrection.id))
+    )
+    return dict(session.exec(query).all())
+
+
+def _page_scores(
+    responses: list[Response], values: dict[int, dict[str, int]]
+) -> dict[int, dict[str, dict[str, float | None]]]:
+    """Response id -> factor -> score and score_norm: one scoring per instrument of the page."""
+    scores: dict[int, dict[str, dict[str, float | None]]] = {}
+    by_instrument: dict[str, list[int]] = {}
+    for response in responses:
+        assert response.id is not None
+        by_instrument.setdefault(response.instrument, []).append(response.id)
+    for key, ids in by_instrument.items():
+        instrument = load_instrument(*key.split("/", 1))
+        frame = pd.DataFrame(
+            [
+                {"response_id": rid, "item": item, "value": value}
+                for rid in ids
+                for item, value in values[rid].items()
+            ],
+            columns=["response_id", "item", "value"],
+        )
+        scored = factor_scores(
+            frame,
+            item_factor_map(instrument),
+            scale_min=instrument.scale.min,
+            scale_max=instrument.scale.max,
+            reverse_items=reverse_keyed_items(instrument),
+        )
+        for row in scored.itertuples():
+            scores.setdefault(int(row.response_id), {})[str(row.factor)] = {
+                "score": float(row.score),
+                "score_norm": float(row.score_norm),
+            }
+    return scores
+
+
+def _responses_public(
+    session: Session, *, study: Study, responses: list[Response]
+) -> list[ResponsePublic]:
+    """The API views of ``responses``, with a fixed number of statements for any number."""
+    if not responses:
+        return []
+    ids = [r.id for r in responses if r.id is not None]
+    places = _response_places(session, ids)
+    answers = _answers_by_response(session, ids)
+    corrected = _corrected_values(session, ids)
+    conditions = conditions_by_id(session, study)
+    values = {
+        rid: {a.item: corrected.get(a.id, a.value) for a in rows} for rid, rows in answers.items()
+    }
+    scores = _page_scores(responses, values)
+    publics: list[ResponsePublic] = []
+    for response in responses:
+        assert response.id is not None
+        instrument = load_instrument(*response.instrument.split("/", 1))
+        factors = item_factor_map(instrument)
+        order = {item.id: i for i, item in enumerate(instrument.items)}
+        place = places[response.id]
+        publics.append(
+            ResponsePublic(
+                id=response.id,
+                client_id=response.client_id,
+                session_id=response.session_id,
+                block_id=response.block_id,
+                block_index=place.block_index,
+                participant=place.participant,
+                condition=conditions[place.condition_id].code,
+                instrument=response.instrument,
+                language=response.language,
+                source=response.source,
+                item_order_seed=response.item_order_seed,
+                item_order=response.item_order,
+                total_time_s=response.total_time_s,
+                submitted_at=response.submitted_at,
+                scores=scores.get(response.id, {}),
+                answers=[
+                    AnswerPublic(
+                        item=a.item,
+                        factor=factors[a.item],
+                        value=corrected.get(a.id, a.value),
+                        original_value=a.value,
+                        corrected=a.id in corrected,
+                        item_time_ms=a.item_time_ms,
+                    )
+                    for a in sorted(answers[response.id], key=lambda a: order.get(a.item, 0))
+                ],
+            )
+        )
+    return publics

@@ -12,17 +12,21 @@ from __future__ import annotations
 import base64
 import hashlib
 import math
-from collections.abc import Iterable, Sequence
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import datetime, timedelta
 from typing import Any, Literal, NamedTuple
 
-from sqlalchemy.orm import defer
+import sqlalchemy as sa
+from sqlalchemy.orm import load_only
 from sqlmodel import Session, col, func, select
 
 from analysis.rcm import TrajectorySummary, summarize_trajectory
 from app.errors import Conflict, NotFound
 from app.models import (
+    Robot,
     RobotDeadLetter,
     RobotSummary,
     Study,
@@ -32,6 +36,7 @@ from app.models import (
     TrialStatus,
     User,
 )
+from app.models.base import Page
 from app.models.robot import (
     RobotDeadLetterDetail,
     RobotDeadLetterPublic,
@@ -40,6 +45,7 @@ from app.models.robot import (
 )
 from app.services.audit import record_event
 from app.services.robot_context import study_parameters
+from app.services.robots import expected_robots
 from app.services.studies import get_study
 from hcbench_wire.schemas import RobotSummaryMessage
 
@@ -593,12 +599,18 @@ def discard_summary(session: Session, *, summary_id: int, reason: str, actor: Us
 _COPIED_FIELDS = RobotSummaryPublic.model_fields.keys() - {"study", "near_speed_samples"}
 
 
+# What a listing loads: the public fields and the sample count, never the samples or raw text.
+_LISTED_COLUMNS = [getattr(RobotSummary, name) for name in sorted(_COPIED_FIELDS)] + [
+    RobotSummary.near_speed_sample_count
+]
+
+
 def summary_public(summary: RobotSummary, study_slug: str | None) -> RobotSummaryPublic:
     """The API view of a stored summary (without its raw text)."""
     return RobotSummaryPublic(
         **{name: getattr(summary, name) for name in _COPIED_FIELDS},
         study=study_slug,
-        near_speed_samples=len(summary.near_speed_samples_mps),
+        near_speed_samples=summary.near_speed_sample_count,
     )
 
 
@@ -615,22 +627,29 @@ def list_summaries(
     status: SummaryStatus | None = None,
     limit: int = 100,
     offset: int = 0,
-) -> list[RobotSummaryPublic]:
-    """Stored summaries, newest first, assigned or not."""
+) -> Page[RobotSummaryPublic]:
+    """Stored summaries, newest first, assigned or not: one page and the number matching.
+
+    Two statements whatever the page size; the speed samples and raw text are never read
+    (the count is a column).
+    """
+    filters: list[Any] = []
+    if robot is not None:
+        filters.append(RobotSummary.robot_id == robot)
+    if study is not None:
+        filters.append(RobotSummary.study_id == get_study(session, study).id)
+    if status is not None:
+        filters.append(RobotSummary.status == status)
+    total = session.exec(select(func.count()).select_from(RobotSummary).where(*filters)).one()
     query = (
         select(RobotSummary, Study.slug)
         .outerjoin(Study, col(Study.id) == col(RobotSummary.study_id))
-        .options(defer(RobotSummary.raw_payload))  # type: ignore[arg-type]
+        .where(*filters)
+        .options(load_only(*_LISTED_COLUMNS, raiseload=True))
+        .order_by(col(RobotSummary.received_at).desc(), col(RobotSummary.id).desc())
     )
-    if robot is not None:
-        query = query.where(RobotSummary.robot_id == robot)
-    if study is not None:
-        query = query.where(RobotSummary.study_id == get_study(session, study).id)
-    if status is not None:
-        query = query.where(RobotSummary.status == status)
-    query = query.order_by(col(RobotSummary.received_at).desc(), col(RobotSummary.id).desc())
     rows = session.exec(query.offset(offset).limit(limit))
-    return [summary_public(summary, slug) for summary, slug in rows]
+    return Page([summary_public(summary, slug) for summary, slug in rows], int(total))
 
 
 def _dead_letter_fields(letter: RobotDeadLetter) -> dict[str, Any]:
@@ -680,3 +699,112 @@ def get_dead_letter(session: Session, letter_id: int) -> RobotDeadLetterDetail:
 
 def count_dead_letters(session: Session) -> int:
     return int(session.exec(select(func.count()).select_from(RobotDeadLetter)).one())
+
+
+# --------------------------------------------------------------------------------------------
+# Bounded dead letters: caps, retention, and an allowance no sender can multiply
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DeadLetterLimits:
+    """How much the dead-letter table keeps: rows, stored raw bytes, and for how long."""
+
+    max_rows: int
+    max_bytes: int
+    retention: timedelta
+
+
+@dataclass(frozen=True)
+class DeadLetterPrune:
+    """What one prune deleted and what the table holds after it."""
+
+    expired: int
+    over_cap: int
+    rows: int
+    stored_bytes: int
+
+
+def prune_dead_letters(
+    session: Session, *, limits: DeadLetterLimits, now: datetime
+) -> DeadLetterPrune:
+    """Delete dead letters older than the retention, then the oldest beyond either cap; commits.
+
+    The newest letters are kept: the first row (newest first) past ``max_rows``, or at which
+    the stored bytes (``raw``) summed from the newest pass ``max_bytes``, goes with every
+    older one. Three statements whatever the table holds (a window query, two deletes).
+    """
+    received_at, letter_id = col(RobotDeadLetter.received_at), col(RobotDeadLetter.id)
+    expired = session.exec(sa.delete(RobotDeadLetter).where(received_at < now - limits.retention))
+    newest_first = (received_at.desc(), letter_id.desc())
+    ranked = select(
+        letter_id.label("id"),
+        received_at.label("received_at"),
+        func.row_number().over(order_by=newest_first).label("n"),
+        func.sum(func.length(col(RobotDeadLetter.raw))).over(order_by=newest_first).label("kept"),
+    ).subquery()
+    first_over = session.exec(
+        select(ranked.c.id, ranked.c.received_at)
+        .where(sa.or_(ranked.c.n > limits.max_rows, ranked.c.kept > limits.max_bytes))
+        .order_by(ranked.c.n)
+        .limit(1)
+    ).first()
+    over_cap = 0
+    if first_over is not None:
+        oldest_kept_id, at = first_over
+        older = sa.or_(received_at < at, sa.and_(received_at == at, letter_id <= oldest_kept_id))
+        over_cap = session.exec(sa.delete(RobotDeadLetter).where(older)).rowcount
+    rows, stored = session.exec(
+        select(func.count(), func.coalesce(func.sum(func.length(col(RobotDeadLetter.raw))), 0))
+    ).one()
+    session.commit()
+    return DeadLetterPrune(
+        expired=expired.rowcount, over_cap=over_cap, rows=int(rows), stored_bytes=int(stored)
+    )
+
+
+def registered_robot_ids(session: Session) -> set[str]:
+    """Robots in the registry or named by a study protocol: the ones with an allowance of
+    their own in :class:`DeadLetterAllowance`."""
+    return set(session.exec(select(Robot.robot_id))) | set(expected_robots(session))
+
+
+class DeadLetterAllowance:
+    """How many refused messages per minute become dead letters: ``per_minute`` for each
+    registered robot, and ``per_minute`` shared by every robot id that is not registered.
+
+    Anyone on the bus can write any robot id into a key, so a limit per claimed id gives
+    2,000 made-up ids 2,000 allowances; ids nobody registered (see
+    :func:`registered_robot_ids`) therefore share one. A token bucket per key: a full
+    minute's worth may come at once, then ``per_minute / 60`` a second. Thread-safe.
+    """
+
+    def __init__(self, per_minute: float, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.per_minute = per_minute
+        self.refused = 0
+        """Dead letters not written because their sender was over its allowance."""
+        self._clock = clock
+        self._registered: frozenset[str] = frozenset()
+        self._buckets: dict[str | None, tuple[float, float]] = {}  # key -> (tokens, when)
+        self._lock = threading.Lock()
+
+    def register(self, robot_ids: Iterable[str]) -> None:
+        """Replace the set of registered robots (the others share the common allowance)."""
+        registered = frozenset(robot_ids)
+        with self._lock:
+            self._registered = registered
+            self._buckets = {k: v for k, v in self._buckets.items() if k is None or k in registered}
+
+    def allow(self, robot_id: str | None) -> bool:
+        """True when a dead letter from this robot id may be written (and counts it)."""
+        now = self._clock()
+        with self._lock:
+            key = robot_id if robot_id in self._registered else None
+            tokens, at = self._buckets.get(key, (self.per_minute, now))
+            tokens = min(self.per_minute, tokens + (now - at) * self.per_minute / 60)
+            if tokens < 1:
+                self._buckets[key] = (tokens, now)
+                self.refused += 1
+                return False
+            self._buckets[key] = (tokens - 1, now)
+            return True

@@ -8,16 +8,19 @@ its token goes away.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlmodel import Session, col, select
+import sqlalchemy as sa
+from sqlmodel import Session, col, func, select
 
 from app.models import Condition, Robot, Study, Trial, TrialStatus
+from app.models.base import Page
 from app.models.robot import RobotPublic
 from app.services.robot_context import trial_command_context
+from hcbench_wire.keys import is_robot_id
 
 
 @dataclass(frozen=True)
@@ -75,26 +78,39 @@ DISCONNECTED = "disconnected"
 """``last_channel`` once the robot's liveliness token went away: offline, however recent."""
 
 
-def record_presence(session: Session, seen: dict[str, tuple[datetime, str]]) -> None:
+def record_presence(
+    session: Session,
+    seen: dict[str, tuple[datetime, str]],
+    *,
+    registering: Collection[str] | None = None,
+) -> set[str]:
     """Note when each robot was last heard from (robot id -> (when, channel)); commits.
 
     The channel is the key's (``summary``, ``telemetry``, ``assignment``) or :data:`CONNECTED`
-    for a liveliness token that appeared or still exists.
+    for a liveliness token that appeared or still exists. A robot not yet in the registry is
+    added only if it is in ``registering`` (it sent a valid message; None: all are) or a study
+    protocol names it: a token, a query or unread telemetry can come from any made-up id.
+    Ids breaking the robot id rule are never added. Returns the ids of ``seen`` registered now.
     """
+    seen = {robot_id: when for robot_id, when in seen.items() if is_robot_id(robot_id)}
     if not seen:
-        return
+        return set()
     query = select(Robot).where(col(Robot.robot_id).in_(seen))
     existing = {robot.robot_id: robot for robot in session.exec(query)}
+    new = seen.keys() - existing.keys()
+    if registering is not None and (unproven := new - set(registering)):
+        new -= unproven - expected_robots(session).keys()
     for robot_id, (at, channel) in seen.items():
         robot = existing.get(robot_id)
-        if robot is None:
+        if robot is None and robot_id in new:
             session.add(
                 Robot(robot_id=robot_id, first_seen_at=at, last_seen_at=at, last_channel=channel)
             )
-        elif at > robot.last_seen_at:
+        elif robot is not None and at > robot.last_seen_at:
             robot.last_seen_at, robot.last_channel = at, channel
             session.add(robot)
     session.commit()
+    return existing.keys() | new
 
 
 def record_disconnections(session: Session, robot_ids: Iterable[str]) -> None:
@@ -121,33 +137,72 @@ def expected_robots(session: Session) -> dict[str, list[str]]:
     return expected
 
 
-def list_robots(session: Session, *, now: datetime, offline_after_s: float) -> list[RobotPublic]:
-    """Every robot heard from or named by a study protocol, with its state now.
+def robots_page(
+    session: Session,
+    *,
+    now: datetime,
+    offline_after_s: float,
+    robot: str | None = None,
+    limit: int | None = None,
+    offset: int = 0,
+) -> Page[RobotPublic]:
+    """Robots heard from, named by a study protocol or running a trial, by robot id, with
+    their state now; ``limit``/``offset`` page through them (``robot``: that one only).
 
     Online: heard from, or its liveliness token confirmed, within ``offline_after_s``, and its
-    token has not gone away since.
+    token has not gone away since. Five queries whatever the number of robots: the ids (one
+    UNION in the database), their count, and the page's registry rows, trials and studies.
     """
-    heard = {robot.robot_id: robot for robot in session.exec(select(Robot))}
-    expected = expected_robots(session)
-    running = running_trials(session)
+    protocol_robot = col(Study.protocol)["robot_id"].as_string()
+    ids = sa.union(
+        select(col(Robot.robot_id).label("robot_id")),
+        select(col(Trial.robot_id)).where(
+            Trial.status == TrialStatus.running, col(Trial.robot_id).is_not(None)
+        ),
+        select(protocol_robot).where(protocol_robot.is_not(None)),
+    ).subquery("robot_ids")
+    chosen = select(ids.c.robot_id)
+    if robot is not None:
+        chosen = chosen.where(ids.c.robot_id == robot)
+    total = session.exec(select(func.count()).select_from(chosen.subquery())).one()
+    page_query = chosen.order_by(ids.c.robot_id).offset(offset)
+    if limit is not None:
+        page_query = page_query.limit(limit)
+    page = [str(robot_id) for robot_id in session.exec(page_query)]
+    if not page:
+        return Page(items=[], total=int(total))
+    heard = {
+        r.robot_id: r for r in session.exec(select(Robot).where(col(Robot.robot_id).in_(page)))
+    }
+    running = running_trials(session, set(page))
+    expected: dict[str, list[str]] = {}
+    by_slug = select(Study.slug, protocol_robot).where(protocol_robot.in_(page))
+    for slug, robot_id in session.exec(by_slug.order_by(Study.slug)):
+        expected.setdefault(robot_id, []).append(slug)
     cutoff = now - timedelta(seconds=offline_after_s)
     robots = []
-    for robot_id in sorted(set(heard) | set(expected) | set(running)):
-        robot = heard.get(robot_id)
+    for robot_id in page:
+        known = heard.get(robot_id)
         current = running.get(robot_id)
         robots.append(
             RobotPublic(
                 robot_id=robot_id,
-                online=robot is not None
-                and robot.last_seen_at >= cutoff
-                and robot.last_channel != DISCONNECTED,
-                last_seen_at=robot.last_seen_at if robot else None,
-                last_channel=robot.last_channel if robot else None,
+                online=known is not None
+                and known.last_seen_at >= cutoff
+                and known.last_channel != DISCONNECTED,
+                last_seen_at=known.last_seen_at if known else None,
+                last_channel=known.last_channel if known else None,
                 current_trial=current.to_dict() if current else None,
                 expected_by=expected.get(robot_id, []),
             )
         )
-    return robots
+    return Page(items=robots, total=int(total))
+
+
+def list_robots(session: Session, *, now: datetime, offline_after_s: float) -> list[RobotPublic]:
+    """Every robot heard from, named by a study protocol or running a trial (see
+    :func:`robots_page`)."""
+    return robots_page(session, now=now, offline_after_s=offline_after_s).items
 
 
 def robots_of_study(

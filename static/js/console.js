@@ -133,7 +133,7 @@
 
   async function renderRobot() {
     try {
-      const robots = await api("GET", "/api/robots");
+      const robots = await api("GET", `/api/robots?robot=${encodeURIComponent(robotId)}`);
       const robot = robots.find((r) => r.robot_id === robotId);
       let text = `${robotId}: never heard from`;
       if (robot) {
@@ -237,7 +237,8 @@
     try {
       const bus = ((await (await fetch("/healthz", { headers: { Accept: "application/json" } })).json()).bus) || {};
       if (bus.state === "disabled") return false;
-      const robot = (await api("GET", "/api/robots")).find((r) => r.robot_id === id);
+      const robot = (await api("GET", `/api/robots?robot=${encodeURIComponent(id)}`))
+        .find((r) => r.robot_id === id);
       return !(robot && robot.online);
     } catch (_error) {
       return false;  // status unknown: start as asked; the API still checks the rules

@@ -35,7 +35,8 @@
       try {
         const health = await (await fetch("/healthz", { headers: { Accept: "application/json" } })).json();
         if ((health.bus || {}).state !== "disabled") {
-          const robot = (await api("GET", "/api/robots")).find((r) => r.robot_id === robotId);
+          const robot = (await api("GET", `/api/robots?robot=${encodeURIComponent(robotId)}`))
+            .find((r) => r.robot_id === robotId);
           online = Boolean(robot && robot.online);
         }
       } catch (_error) { /* keep online = true */ }

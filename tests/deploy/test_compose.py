@@ -10,8 +10,13 @@ import pytest
 import yaml
 
 from app.config import PROJECT_ROOT
+from hcbench_wire.zenoh_config import SERVER_USERNAME
 
-COMPOSE_ENV = {"HCBENCH_SECRET_KEY": "s" * 48, "POSTGRES_PASSWORD": "pw"}
+COMPOSE_ENV = {
+    "HCBENCH_SECRET_KEY": "s" * 48,
+    "POSTGRES_PASSWORD": "pw",
+    "HCBENCH_ZENOH_PASSWORD": "zenoh-pw",
+}
 
 
 def compose_config() -> dict:
@@ -38,6 +43,10 @@ def compose_config() -> dict:
 def _volume_source(volume: str | dict) -> str:
     # Compose v1 renders "name:/path:rw", v2 renders {"source": name, ...}.
     return volume["source"] if isinstance(volume, dict) else volume.split(":")[0]
+
+
+def _volume_target(volume: str | dict) -> str:
+    return volume["target"] if isinstance(volume, dict) else volume.split(":")[1]
 
 
 def _port(port: str | dict) -> tuple[str, int]:
@@ -81,11 +90,40 @@ def test_compose_refuses_to_start_without_a_secret() -> None:
         pytest.skip("docker-compose is not installed")
     env = {k: v for k, v in os.environ.items() if k not in COMPOSE_ENV}
     env["POSTGRES_PASSWORD"] = "pw"
+    env["HCBENCH_ZENOH_PASSWORD"] = "zenoh-pw"
     result = subprocess.run(
         [binary, "config", "-q"], cwd=PROJECT_ROOT, env=env, capture_output=True, text=True
     )
     assert result.returncode != 0
     assert "HCBENCH_SECRET_KEY" in result.stderr
+
+
+def test_the_router_runs_the_generated_config_and_the_app_its_credentials() -> None:
+    services = compose_config()["services"]
+    zenoh = services["zenoh"]
+    command = zenoh["command"]
+    config_file = command[command.index("-c") + 1]
+    mounts = [_volume_target(v) for v in zenoh["volumes"]]
+    assert any(config_file.startswith(target + "/") for target in mounts)
+    # The path the generate command in the comment writes the dictionary for.
+    assert "--router-dir /etc/hcbench-zenoh" in (PROJECT_ROOT / "docker-compose.yml").read_text()
+    assert config_file == "/etc/hcbench-zenoh/router.json5"
+    env = services["app"]["environment"]
+    assert env["HCBENCH_ZENOH_USERNAME"] == SERVER_USERNAME
+    assert env["HCBENCH_ZENOH_PASSWORD"] == COMPOSE_ENV["HCBENCH_ZENOH_PASSWORD"]
+
+
+def test_compose_refuses_to_start_without_the_zenoh_password() -> None:
+    binary = shutil.which("docker-compose")
+    if binary is None:
+        pytest.skip("docker-compose is not installed")
+    env = {k: v for k, v in os.environ.items() if k != "HCBENCH_ZENOH_PASSWORD"}
+    env.update({k: v for k, v in COMPOSE_ENV.items() if k != "HCBENCH_ZENOH_PASSWORD"})
+    result = subprocess.run(
+        [binary, "config", "-q"], cwd=PROJECT_ROOT, env=env, capture_output=True, text=True
+    )
+    assert result.returncode != 0
+    assert "deploy/zenoh/server.password" in result.stderr
 
 
 def test_dockerfile_runs_migrations_before_serving() -> None:

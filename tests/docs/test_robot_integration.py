@@ -40,9 +40,10 @@ def test_the_trajectory_example_agrees_with_what_the_server_recomputes() -> None
 
 def test_every_key_and_setting_named_exists() -> None:
     from app.config import Settings
+    from hcbench_robot.cli import PASSWORD_ENV
 
-    for setting in set(re.findall(r"HCBENCH_([A-Z_]+)", DOC)):
-        assert setting.lower() in Settings.model_fields, setting
+    for setting in set(re.findall(r"HCBENCH_([A-Z_]+)", DOC)) - {PASSWORD_ENV[len("HCBENCH_") :]}:
+        assert setting.lower() in Settings.model_fields, setting  # the robot's own is not one
 
 
 def test_every_file_and_python_name_named_exists() -> None:

@@ -130,6 +130,7 @@ def test_a_malformed_liveliness_key_is_counted_and_ignored(
     bus_client: TestClient,
     raw_session: zenoh.Session,
     bus_endpoint: str,
+    db: Session,
     viewer: dict[str, str],
 ) -> None:
     liveliness = raw_session.liveliness()
@@ -147,7 +148,9 @@ def test_a_malformed_liveliness_key_is_counted_and_ignored(
         lambda: counters(bus_client)["liveliness_ignored"] == 4,
         what="their withdrawal to be counted too",
     )
-    # Nothing was registered, and the watch still works for a well-formed robot.
+    # Nothing was registered, and the watch still works for a well-formed robot (a token
+    # registers nobody: a protocol names robot-2).
+    factories.make_carton_study(db, robot_id="robot-2")
     with RobotClient("robot-2", connect=[bus_endpoint]):
         robots = wait_until(
             lambda: (r := registry(bus_client, viewer)).get("robot-2", {}).get("online") and r,
@@ -215,6 +218,7 @@ def test_presence_writes_a_message_rather_than_a_confirmation(db: Session) -> No
 def test_a_token_that_comes_and_goes_within_one_flush_leaves_the_robot_offline(
     db: Session,
 ) -> None:
+    factories.make_carton_study(db)  # its protocol names robot-1: a token registers nobody
     presence = Presence(offline_after_s=10)
     t0 = utcnow()
     presence.connection("robot-1", alive=True, at=t0)

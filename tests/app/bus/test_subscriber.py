@@ -331,17 +331,18 @@ def test_a_summary_in_a_ros2_string_from_the_dds_bridge_is_stored(
     assert json.loads(row.raw_payload) == document  # the JSON inside, not the CDR around it
 
 
-def test_a_valid_summary_the_database_cannot_take_is_dead_lettered_not_lost(
+def test_a_summary_dated_beyond_the_columns_is_dead_lettered_up_front_not_lost(
     bus_client: TestClient, robot: RobotClient, db: Session
 ) -> None:
-    # Valid ISO 8601, but past the year 9999 once converted to UTC: no database column holds it.
+    # Valid ISO 8601, but past the year 9999 once converted to UTC: no database column holds
+    # it, so the wire refuses it before the batch's transaction (tests/app/bus/test_fair_ingest).
     odd = factories.summary_document(
         started_at="9999-12-31T22:00:00-05:00", ended_at="9999-12-31T23:00:00-05:00"
     )
     good = factories.summary_document()
     acks = [robot.publish_summary(odd), robot.publish_summary(good)]
     assert [a.outcome for a in acks if a] == ["rejected", "stored"]
-    assert "could not store this summary (OverflowError: date value out of range)" in (
+    assert "started_at: timestamp must fall in the years 2000-2100 once converted to UTC" in (
         acks[0].reason
     )
     (letter,) = dead_letters(db)

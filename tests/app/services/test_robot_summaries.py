@@ -300,11 +300,12 @@ def test_listing_filters_by_robot_study_and_status(db: Session) -> None:
     trial = factories.make_trial(db, study, status=TrialStatus.running)
     store_incoming(db, summaries=[incoming(trial_id=trial.id), incoming(robot_id="robot-2")])
 
-    assert len(list_summaries(db)) == 2
-    (mine,) = list_summaries(db, study=study.slug)
+    assert len(list_summaries(db).items) == 2 and list_summaries(db).total == 2
+    (mine,) = list_summaries(db, study=study.slug).items
     assert mine.study == study.slug and mine.status == SummaryStatus.assigned
-    (other,) = list_summaries(db, robot="robot-2")
+    (other,) = list_summaries(db, robot="robot-2").items
     assert other.status == SummaryStatus.unassigned and other.study is None
-    assert [s.robot_id for s in list_summaries(db, status=SummaryStatus.unassigned)] == ["robot-2"]
+    unassigned = list_summaries(db, status=SummaryStatus.unassigned).items
+    assert [s.robot_id for s in unassigned] == ["robot-2"]
     with pytest.raises(NotFound, match="No study with slug 'nope'"):
         list_summaries(db, study="nope")
