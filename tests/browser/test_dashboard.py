@@ -156,12 +156,17 @@ def test_results_and_live_map_follow_the_bus_and_the_tablet(
         console.screenshot(path=str(artifacts_dir / "console-live-map.png"), full_page=True)
 
         # The trial ends without metrics first: the results count it...
-        before = results.inner_html("[data-table='quality']")
+        # (Wait for the count itself: on a busy machine the quality table may also change
+        # from an earlier event's refresh, before the stop's one lands.)
+        assert counter(results, "trials-completed") < 1
+        started = time.monotonic()
         api.post(f"/api/studies/{STUDY}/trials/{trial['id']}/stop")
-        LATENCIES_MS["results after trial stop"] = wait_for_change(
-            results, "[data-table='quality']", before
+        results.wait_for_function(
+            "() => Number(document.querySelector('[data-testid=results]')"
+            ".getAttribute('data-trials-completed')) >= 1",
+            timeout=LIVE_TIMEOUT_MS,
         )
-        assert counter(results, "trials-completed") >= 1
+        LATENCIES_MS["results after trial stop"] = (time.monotonic() - started) * 1000
         # ...then its robot's summary arrives over Zenoh, and Table II gains the metrics.
         before = results.inner_html("[data-table='table-2']")
         ack = robot.publish_summary(summary_document(trial_id=trial["id"]))
