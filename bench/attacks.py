@@ -31,14 +31,14 @@ import zenoh
 from sqlmodel import Session
 
 from app.db import make_engine, upgrade_database
-from bench.load import SECRET, process_memory
+from bench.load import SECRET, bus_server_env, process_memory
 from hcbench_wire.keys import RobotKeys
 from hcbench_wire.zenoh_config import close_quietly, open_session
 from tests import factories
 from tests.support.bus import loopback_endpoint
 from tests.support.databases import private_postgres_database
 from tests.support.load import Tally, prepare_tablets, submit_until_acknowledged
-from tests.support.server import LOOPBACK, running_server, server_env
+from tests.support.server import LOOPBACK, running_server
 from tests.support.web import csrf_token_in
 
 MB = 2**20
@@ -126,15 +126,7 @@ def target(
         finally:
             engine.dispose()
         endpoint = loopback_endpoint()
-        env = server_env(
-            data_dir,
-            url,
-            HCBENCH_SECRET_KEY=SECRET,
-            HCBENCH_LOG_LEVEL="error",
-            HCBENCH_ZENOH_ENABLED="true",
-            HCBENCH_ZENOH_LISTEN=endpoint,
-            **settings,
-        )
+        env = bus_server_env(data_dir, url, endpoint, **settings)
         server = stack.enter_context(running_server(env, data_dir))
         yield Target(server.base_url, server.process.pid, endpoint, url, token, "attack", data_dir)
 

@@ -57,6 +57,19 @@ FLOOD_ROBOT_IDS = 200
 FLOOD_INVALID_EVERY = 10
 
 
+def bus_server_env(data_dir: Path, url: str, endpoint: str, **settings: str) -> dict[str, str]:
+    """A bench server's environment: quiet logs and a Zenoh peer listening on ``endpoint``."""
+    return server_env(
+        data_dir,
+        url,
+        HCBENCH_SECRET_KEY=SECRET,
+        HCBENCH_LOG_LEVEL="error",
+        HCBENCH_ZENOH_ENABLED="true",
+        HCBENCH_ZENOH_LISTEN=endpoint,
+        **settings,
+    )
+
+
 async def _tablets(
     base_url: str,
     jobs: list[TabletJob],
@@ -201,14 +214,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         upgrade_database(url)
         jobs = prepare_tablets(url, SECRET, tablets, "load")
         endpoint = loopback_endpoint()
-        env = server_env(
-            data_dir,
-            url,
-            HCBENCH_SECRET_KEY=SECRET,
-            HCBENCH_LOG_LEVEL="error",
-            HCBENCH_ZENOH_ENABLED="true",
-            HCBENCH_ZENOH_LISTEN=endpoint,
-        )
+        env = bus_server_env(data_dir, url, endpoint)
         with running_server(env, data_dir) as server:
             hcbench = _mixed_load(
                 server.base_url,
@@ -440,14 +446,7 @@ def flood_comparison(
     quiet_jobs = prepare_tablets(url, SECRET, tablets, "quiet")
     flood_jobs = prepare_tablets(url, SECRET, tablets, "flood")
     endpoint = loopback_endpoint()
-    env = server_env(
-        data_dir,
-        url,
-        HCBENCH_SECRET_KEY=SECRET,
-        HCBENCH_LOG_LEVEL="error",
-        HCBENCH_ZENOH_ENABLED="true",
-        HCBENCH_ZENOH_LISTEN=endpoint,
-    )
+    env = bus_server_env(data_dir, url, endpoint)
     context = mp.get_context("spawn")
     with running_server(env, data_dir) as server:
         at_start = process_memory(server.process.pid)

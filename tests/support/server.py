@@ -120,7 +120,12 @@ def running_server(
         stop_server(server)
 
 
-def wait_until_healthy(server: RunningServer, timeout_s: float = 30.0) -> None:
+SERVER_START_TIMEOUT_S = 120.0
+"""How long a `hcbench serve` may take to answer /healthz: importing pandas, scipy and the app
+and opening Zenoh takes a few seconds alone, and far longer on a 2-core machine under load."""
+
+
+def wait_until_healthy(server: RunningServer, timeout_s: float = SERVER_START_TIMEOUT_S) -> None:
     def healthy() -> bool:
         if server.process.poll() is not None:
             raise AssertionError(f"server exited early:\n{server.log()}")

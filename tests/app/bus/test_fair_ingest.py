@@ -12,7 +12,7 @@ import json
 import math
 import threading
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -266,23 +266,8 @@ def test_a_robot_over_its_budget_is_dropped_unacked_while_others_still_get_in() 
     assert (budget.queued, budget.used) == (1, 3000)
 
 
-@pytest.fixture
-def stalled(monkeypatch: pytest.MonkeyPatch) -> Iterator[threading.Event]:
-    """The writer's transactions wait until the returned event is set (a stalled disk)."""
-    gate = threading.Event()
-    store = subscriber.store_incoming
-
-    def stalled_store(*args: Any, **kwargs: Any) -> Any:
-        gate.wait(timeout=60)
-        return store(*args, **kwargs)
-
-    monkeypatch.setattr(subscriber, "store_incoming", stalled_store)
-    yield gate
-    gate.set()
-
-
 def test_over_the_bus_a_flooding_robot_is_dropped_and_counted_and_another_is_stored(
-    bus_settings: Settings, bus_endpoint: str, db: Session, stalled: threading.Event
+    bus_settings: Settings, bus_endpoint: str, db: Session, slow_database: threading.Event
 ) -> None:
     settings = bus_settings.model_copy(update={"robot_queue_max_bytes": 1024})
     with TestClient(create_app(settings), base_url="http://127.0.0.1") as client:
@@ -316,13 +301,13 @@ def test_over_the_bus_a_flooding_robot_is_dropped_and_counted_and_another_is_sto
                 health = client.get("/healthz").json()["bus"]
                 assert health["counters"]["dropped_robot_budget"] == 9
                 assert health["load"]["queue_depth"] == 2  # robot-a's first and robot-b's
-                stalled.set()
+                slow_database.set()
                 wait_until(lambda: counters()["summaries_stored"] == 2, what="both stored")
                 # Unacked, robot-a sends the dropped ones again: now they get in.
                 acks = [robot_a.publish_summary(document) for document in flood[1:3]]
                 assert [a.outcome for a in acks if a] == ["stored", "stored"]
         finally:
-            stalled.set()
+            slow_database.set()
     assert {s.message_id for s in stored(db)} == {
         flood[0]["message_id"],
         flood[1]["message_id"],

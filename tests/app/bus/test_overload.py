@@ -29,21 +29,6 @@ SUMMARIES = 60
 
 
 @pytest.fixture
-def slow_database(monkeypatch: pytest.MonkeyPatch) -> Iterator[threading.Event]:
-    """The writer's database calls wait until the returned event is set (a stalled disk)."""
-    gate = threading.Event()
-    store = subscriber.store_incoming
-
-    def stalled_store(*args: Any, **kwargs: Any) -> Any:
-        gate.wait(timeout=60)
-        return store(*args, **kwargs)
-
-    monkeypatch.setattr(subscriber, "store_incoming", stalled_store)
-    yield gate
-    gate.set()
-
-
-@pytest.fixture
 def overload_client(bus_settings: Settings, slow_database: threading.Event) -> Iterator[TestClient]:
     settings = bus_settings.model_copy(update={"robot_shed_telemetry_above": SHED_ABOVE})
     with TestClient(create_app(settings), base_url="http://127.0.0.1") as client:
