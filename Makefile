@@ -38,14 +38,19 @@ run: $(VENV)/.installed
 	$(BIN)/hcbench setup
 	$(BIN)/hcbench serve --host $(HOST) --port $(PORT)
 
-# Debian's Chromium for the browser tests and docker-compose to validate the compose file.
-# Installed only when running as root; elsewhere those tests skip with a message
-# (HCBENCH_REQUIRE_BROWSER=1, set by CI, turns that skip into a failure).
+# Debian's Chromium for the browser tests, docker-compose to validate the compose file and R
+# (afex, lme4, emmeans, jsonlite) for the cross-check in tests/r. Installed only when running
+# as root; elsewhere those tests skip with a message (HCBENCH_REQUIRE_BROWSER=1 and
+# HCBENCH_REQUIRE_R=1, set by CI, turn that skip into a failure).
 test-tools:
 	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 	  missing=""; \
 	  [ -x /usr/bin/chromium ] || missing="$$missing chromium"; \
 	  command -v docker-compose >/dev/null || missing="$$missing docker-compose"; \
+	  for r in afex lme4 emmeans jsonlite; do \
+	    Rscript -e "library($$r)" >/dev/null 2>&1 || missing="$$missing r-cran-$$r"; \
+	  done; \
+	  command -v Rscript >/dev/null || missing="$$missing r-base-core"; \
 	  if [ -n "$$missing" ]; then \
 	    echo "Installing$$missing with apt-get"; \
 	    DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $$missing \

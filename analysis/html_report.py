@@ -92,6 +92,7 @@ def to_html(
         ("rm-anova", "Repeated-measures ANOVA", tables["rm-anova"]),
         ("friedman", "Friedman test", tables["friedman"]),
         ("posthoc", "Post-hoc comparisons (Holm)", tables["posthoc"]),
+        ("mixed-models", "Linear mixed models", tables["mixed-models"]),
         ("table-2", "Table II: descriptives", tables["table-2"]),
         (
             "table-3",
@@ -147,10 +148,11 @@ def html_tables(statistics: Mapping[str, Any]) -> dict[str, str]:
     dict of str to str
         ``sample``, ``missing-data``, ``alpha`` (Cronbach's alpha per factor),
         ``reliability`` (that, per condition, and item-total correlations), ``table-1``,
-        ``rm-anova``, ``friedman``, ``posthoc``, ``table-2``, ``table-3``, ``planning``,
-        ``quality``: each an HTML fragment (a table, a list, or a "No data yet." note), every
-        value escaped. Every table shows its n; an alpha that cannot be read yet carries its
-        caveat (a Note column, or a dagger and the note under the short table).
+        ``rm-anova``, ``friedman``, ``posthoc``, ``mixed-models``, ``table-2``, ``table-3``,
+        ``planning``, ``quality``: each an HTML fragment (a table, a list, or a "No data
+        yet." note), every value escaped. Every table shows its n; an alpha that cannot be
+        read yet carries its caveat (a Note column, or a dagger and the note under the short
+        table).
     """
     s = statistics
     return {
@@ -162,6 +164,7 @@ def html_tables(statistics: Mapping[str, Any]) -> dict[str, str]:
         "rm-anova": _html_rm_anova(s),
         "friedman": _html_friedman(s),
         "posthoc": _html_posthoc(s),
+        "mixed-models": _html_mixed_models(s),
         "table-2": _html_table_2(s),
         "table-3": _html_table_3(s),
         "planning": _html_planning(s),
@@ -296,13 +299,19 @@ def _html_alpha_short(s: Mapping[str, Any]) -> str:
         ("n_responses", "n", integer),
     ]
     notes = [f"† {display_name(row['factor'])}: {row['note']}." for row in rows if row.get("note")]
+    methods = list(dict.fromkeys(row["ci_method"] for row in rows if row.get("ci_method")))
+    shown = (
+        f'<p class="note" data-ci-method>95% CI: {html.escape("; ".join(methods))}.</p>'
+        if methods
+        else ""
+    )
     caveats = (
         f'<ul class="caveats" data-caveats>{"".join(f"<li>{html.escape(n)}</li>" for n in notes)}'
         "</ul>"
         if notes
         else ""
     )
-    return _html_table(rows, columns) + caveats
+    return _html_table(rows, columns) + shown + caveats
 
 
 def _alpha_columns() -> list[_Column]:
@@ -312,6 +321,7 @@ def _alpha_columns() -> list[_Column]:
         ("alpha", "Cronbach's α", number),
         ("ci_low", "95% CI low", number),
         ("ci_high", "95% CI high", number),
+        ("ci_method", "CI method", _text),
         ("n_responses", "Responses", integer),
         ("n_items", "Items", integer),
         ("note", "Note", _text),
@@ -391,6 +401,62 @@ def _html_posthoc(s: Mapping[str, Any]) -> str:
     )
 
 
+def _html_mixed_models(s: Mapping[str, Any]) -> str:
+    """A row per measure (LRT, an EMM with its CI per condition), then the contrasts."""
+    models = s.get("mixed_models") or []
+    if not models:
+        return _empty()
+    conditions = [
+        c for c in s["conditions"] if any(e["condition"] == c for m in models for e in m["emmeans"])
+    ]
+    rows = [{**m, "lrt": m, **{f"emm:{e['condition']}": e for e in m["emmeans"]}} for m in models]
+    columns: list[_Column] = [
+        ("measure", "Measure", display_name),
+        ("unit", "Unit", _text),
+        ("n_obs", "n obs", integer),
+        ("n_participants", "n participants", integer),
+        ("lrt", "χ² (df)", _chi2),
+        ("lrt_p", "p", _p),
+        *((f"emm:{c}", f"{c} [95% CI]", _estimate_ci) for c in conditions),
+        ("note", "Note", _text),
+    ]
+    contrasts = [{"measure": m["measure"], **c} for m in models for c in m["contrasts"]]
+    return (
+        '<p class="note">Condition as a fixed effect, a random intercept per participant '
+        "(metrics: per robot trial, the scenario as a fixed effect; factors: per response). "
+        "Likelihood-ratio test of the condition from ML fits; estimated marginal means and "
+        "contrasts from the REML fit (normal 95% CI). Participants missing a condition are "
+        "kept.</p>"
+        + _html_table(rows, columns)
+        + "<h3>Pairwise contrasts (Holm within each measure)</h3>"
+        + _html_table(
+            contrasts,
+            [
+                ("measure", "Measure", display_name),
+                ("a", "A", str),
+                ("b", "B", str),
+                ("estimate", "A − B", number),
+                ("se", "SE", number),
+                ("z", "z", number),
+                ("p", "p", _p),
+                ("p_holm", "p Holm", _p),
+            ],
+        )
+    )
+
+
+def _chi2(model: Any) -> str:
+    if model is None or model.get("lrt_chi2") is None:
+        return "--"
+    return f"{number(model['lrt_chi2'], 2)} ({integer(model['lrt_df'])})"
+
+
+def _estimate_ci(emm: Any) -> str:
+    if emm is None or emm.get("estimate") is None:
+        return "--"
+    return f"{number(emm['estimate'])} [{number(emm['ci_low'])}, {number(emm['ci_high'])}]"
+
+
 def _html_table_2(s: Mapping[str, Any]) -> str:
     """The paper's layout: one row per measure, one column per condition."""
     rows = s["table_2"]
@@ -419,12 +485,27 @@ def _html_table_2(s: Mapping[str, Any]) -> str:
     return f'<table class="table-2"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
 
 
+_TABLE_3_UNITS = {
+    "block": "One row per block (participant × robot condition), the unit the questionnaire "
+    "measures: each robot metric is averaged over the block's completed trials; n counts blocks.",
+    "trial": "One row per completed robot trial (trial level, on request): each block's "
+    "questionnaire score is repeated on its trials, so n counts trials and overstates the "
+    "evidence.",
+}
+
+
 def _html_table_3(s: Mapping[str, Any]) -> str:
-    return _html_table(
+    unit = str(s.get("table_3_unit", "trial"))  # documents made before the unit was reported
+    caption = (
+        f'<p class="note" data-unit="{html.escape(unit)}">'
+        f"{html.escape(_TABLE_3_UNITS.get(unit, unit))}</p>"
+    )
+    table = _html_table(
         s["table_3"],
         [
             ("x", "Metric", display_name),
             ("y", "Factor", display_name),
+            ("unit", "Unit", _text),
             ("n", "n", integer),
             ("pearson_r", "Pearson r", number),
             ("pearson_p", "p", _p),
@@ -436,6 +517,7 @@ def _html_table_3(s: Mapping[str, Any]) -> str:
             ("note", "Note", _text),
         ],
     )
+    return caption + table if s["table_3"] else table
 
 
 def _html_planning(s: Mapping[str, Any]) -> str:

@@ -8,6 +8,7 @@ carries its n, and an alpha that cannot be read yet is marked and explained.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -37,8 +38,8 @@ def to_latex(statistics: Mapping[str, Any]) -> str:
     Returns
     -------
     str
-        Five ``table`` floats (labels ``tab:reliability``, ``tab:anova``, ``tab:rm-anova``,
-        ``tab:descriptives``, ``tab:correlations``) using booktabs rules
+        Six ``table`` floats (labels ``tab:reliability``, ``tab:anova``, ``tab:rm-anova``,
+        ``tab:mixed-models``, ``tab:descriptives``, ``tab:correlations``) using booktabs rules
         (``\\usepackage{booktabs}``). Missing values are ``--``; p-values below 0.001 are
         ``<0.001``; in Table III a star marks p < 0.05. Each cell of Tables II and III has
         its n as a subscript (participants, trials); Table I has an n column. An alpha with
@@ -100,6 +101,7 @@ def to_latex(statistics: Mapping[str, Any]) -> str:
                 for row in statistics["rm_anova"]
             ],
         ),
+        _latex_mixed_models(statistics, conditions, synthetic),
         _latex_table(
             caption="Mean (SD) per condition over participants; factors normalised to "
             f"[0, 1]; {_n_phrase(statistics['table_2'])}, each cell's $n$ as its subscript."
@@ -111,8 +113,12 @@ def to_latex(statistics: Mapping[str, Any]) -> str:
         ),
         _latex_table(
             caption="Correlation of the robot-centered metrics with the factors across "
-            "robot trials: Pearson $r$, then the repeated-measures correlation; "
-            r"$^{*}$\,$p < 0.05$; the subscript is $n$, the trials with both values." + synthetic,
+            + _TABLE_3_UNIT_PHRASES[statistics.get("table_3_unit", "trial")]
+            + ": Pearson $r$, then the repeated-measures correlation; "
+            r"$^{*}$\,$p < 0.05$; the subscript is $n$, the "
+            + ("blocks" if statistics.get("table_3_unit", "trial") == "block" else "trials")
+            + " with both values."
+            + synthetic,
             label="tab:correlations",
             header=["Factor", *(_latex_name(m) for m in statistics["metrics"])],
             align="l" + "r" * len(statistics["metrics"]),
@@ -120,6 +126,14 @@ def to_latex(statistics: Mapping[str, Any]) -> str:
         ),
     ]
     return "\n\n".join(parts) + "\n"
+
+
+#: How the caption of Table III names its unit (``table_3_unit``; older documents: trials).
+_TABLE_3_UNIT_PHRASES = {
+    "block": "blocks (one per participant and robot condition, the metrics averaged over the "
+    "block's completed trials)",
+    "trial": r"robot trials (trial level: each block's factor scores repeated on its trials)",
+}
 
 
 def _latex_table(
@@ -156,7 +170,9 @@ def _latex_reliability(statistics: Mapping[str, Any], synthetic: str) -> str:
     explained = "".join(f" {marks[note]}\\,{_latex_escape(_sentence(note))}" for note in notes)
     return _latex_table(
         caption="Internal consistency of each questionnaire factor: Cronbach's $\\alpha$ with "
-        "its 95\\% CI (Feldt), from $n$ complete responses to $k$ items." + explained + synthetic,
+        f"its 95\\% CI ({_ci_methods(rows)}), from $n$ complete responses to $k$ items."
+        + explained
+        + synthetic,
         label="tab:reliability",
         header=["Factor", r"$\alpha$", "95\\% CI", "$n$", "$k$"],
         align="lrrrr",
@@ -173,6 +189,21 @@ def _latex_reliability(statistics: Mapping[str, Any], synthetic: str) -> str:
     )
 
 
+def _ci_methods(rows: list[dict[str, Any]]) -> str:
+    """The CI methods of the alpha rows, for the caption (``Feldt`` for older documents)."""
+    methods = list(dict.fromkeys(row["ci_method"] for row in rows if row.get("ci_method")))
+    phrases = []
+    for method in methods or ["Feldt"]:
+        boot = re.fullmatch(r"participant bootstrap \(B=(\d+), seed=(-?\d+)\)", method)
+        phrases.append(
+            f"participant bootstrap: $B = {boot[1]}$ resamples of participants with all their "
+            f"responses, seed {boot[2]}, percentile interval"
+            if boot
+            else _latex_escape(method)
+        )
+    return "; ".join(phrases)
+
+
 def _sentence(note: str) -> str:
     return note[:1].upper() + note[1:] + "."
 
@@ -186,6 +217,51 @@ def _ci(low: Any, high: Any) -> str:
 def _n_subscript(n: Any) -> str:
     """The n of a cell as a subscript, e.g. ``$_{n=4}$``; nothing when it is unknown."""
     return "" if n is None else f"$_{{n={int(n)}}}$"
+
+
+def _latex_mixed_models(
+    statistics: Mapping[str, Any], conditions: list[str], synthetic: str
+) -> str:
+    """Per measure: the LRT of the condition, then each condition's EMM with its 95% CI."""
+    models = statistics.get("mixed_models") or []
+    shown = [
+        c for c in conditions if any(e["condition"] == c for m in models for e in m["emmeans"])
+    ]
+    rows = []
+    for model in models:
+        emm = {e["condition"]: e for e in model["emmeans"]}
+        chi2 = (
+            "--"
+            if model.get("lrt_chi2") is None
+            else f"{number(model['lrt_chi2'], 2)} ({integer(model['lrt_df'])})"
+        )
+        cells = [
+            "--"
+            if c not in emm or emm[c]["estimate"] is None
+            else f"{number(emm[c]['estimate'], 2)} "
+            f"[{number(emm[c]['ci_low'], 2)}, {number(emm[c]['ci_high'], 2)}]"
+            for c in shown
+        ]
+        rows.append(
+            [
+                _latex_name(model["measure"]),
+                chi2,
+                _latex_p(model.get("lrt_p")),
+                integer(model.get("n_participants")),
+                *cells,
+            ]
+        )
+    return _latex_table(
+        caption="Linear mixed models: condition as a fixed effect, a random intercept per "
+        "participant (factors: a row per response; robot-centered metrics: a row per robot "
+        "trial, the scenario as a fixed effect). Likelihood-ratio test of the condition "
+        r"($\chi^2$ (df), ML fits) and estimated marginal means with 95\% CI (REML fit, "
+        "normal quantile); $n$ participants, missing conditions included." + synthetic,
+        label="tab:mixed-models",
+        header=["Metric", r"$\chi^2$ (df)", "$p$", "$n$", *map(_latex_escape, shown)],
+        align="lrrr" + "r" * len(shown),
+        rows=rows,
+    )
 
 
 def _latex_descriptive_rows(

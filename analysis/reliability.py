@@ -3,6 +3,12 @@
 The reference study checked that RoSAS keeps its three factors in a navigation setting by
 computing Cronbach's alpha per factor on its own data; these functions do that from the
 long answers export, per factor and optionally per group (condition, robot...).
+
+A participant who answers the questionnaire once per condition gives several responses to the
+pooled alpha, and those responses are not independent, which Feldt's interval assumes. Given
+the participant column (``subject``), :func:`cronbach_alpha_by_factor` reports a
+participant-clustered bootstrap interval instead and says which interval it shows
+(``ci_method``).
 """
 
 from __future__ import annotations
@@ -15,9 +21,10 @@ import pandas as pd
 import pingouin as pg
 import scipy.stats
 
+from analysis._checks import require_columns
 from analysis.scoring import _validated_answers, _validated_reverse_items
 
-__all__ = ["cronbach_alpha_by_factor", "item_total_correlations"]
+__all__ = ["bootstrap_alphas", "cronbach_alpha_by_factor", "item_total_correlations"]
 
 NanPolicy = Literal["listwise", "pairwise"]
 
@@ -33,8 +40,11 @@ def cronbach_alpha_by_factor(
     ci: float = 0.95,
     reverse_items: Iterable[str] = (),
     nan_policy: NanPolicy = "listwise",
+    subject: str | None = None,
+    n_boot: int = 2000,
+    seed: int = 42,
 ) -> pd.DataFrame:
-    """Cronbach's alpha of each factor, with Feldt's confidence interval.
+    """Cronbach's alpha of each factor, with a participant bootstrap or Feldt's interval.
 
     Parameters
     ----------
@@ -58,6 +68,15 @@ def cronbach_alpha_by_factor(
         responses that answered every item of the factor (R: ``psych::alpha(x,
         use="complete.obs")``); ``'pairwise'`` keeps every response and estimates each
         covariance from the responses that answered both items (R: ``use="pairwise"``).
+    subject : str, optional
+        Column with the participant of each response (one per response). When a participant
+        gives several responses to one alpha (e.g. one per condition), the interval shown is
+        the participant bootstrap; without it every response counts as independent (Feldt).
+    n_boot : int
+        Bootstrap replicates, :math:`B` (default 2000).
+    seed : int
+        Seed of :func:`numpy.random.default_rng` for the replicates (default 42), reported in
+        ``ci_method``; the same seed gives the same interval.
 
     Returns
     -------
@@ -71,12 +90,20 @@ def cronbach_alpha_by_factor(
           and :math:`\\sigma^2_t` the variance of the summed score (sum of the covariance
           matrix). NaN when fewer than 2 items or 2 responses remain, or when the total
           variance is zero.
-        * ``'ci_low'``, ``'ci_high'``: Feldt's interval,
-          :math:`1 - (1 - \\alpha) F_{1-\\gamma/2}` and :math:`1 - (1 - \\alpha)
-          F_{\\gamma/2}` with :math:`F` on :math:`(n - 1, (n - 1)(k - 1))` degrees of
-          freedom and :math:`\\gamma = 1 - ci`; rounded to 3 decimals by pingouin.
+        * ``'ci_low'``, ``'ci_high'``: the interval shown, the one ``ci_method`` names:
+          the participant bootstrap when some participant gave several responses, otherwise
+          Feldt's interval.
+        * ``'ci_method'``: ``"participant bootstrap (B=2000, seed=42)"``, ``"Feldt (one
+          response per participant)"``, ``"Feldt (responses treated as independent: no
+          subject column)"``, ``"none: participant bootstrap needs 3 participants (2)"``, or
+          missing (NA) when alpha is undefined.
+        * ``'feldt_ci_low'``, ``'feldt_ci_high'``: Feldt's interval, :math:`1 - (1 -
+          \\alpha) F_{1-\\gamma/2}` and :math:`1 - (1 - \\alpha) F_{\\gamma/2}` with
+          :math:`F` on :math:`(n - 1, (n - 1)(k - 1))` degrees of freedom and :math:`\\gamma
+          = 1 - ci`, rounded to 3 decimals by pingouin; valid for independent responses.
         * ``'n_responses'``: :math:`n`, responses used (after listwise deletion, or with
           at least one answered item under ``'pairwise'``).
+        * ``'n_participants'``: participants among them (NA without ``subject``).
         * ``'n_items'``: :math:`k`, items of the factor answered at least once.
 
     Notes
@@ -84,6 +111,18 @@ def cronbach_alpha_by_factor(
     Incomplete responses are removed here, not inside pingouin, because pingouin 0.7
     counts :math:`n` for the interval before its own listwise deletion; removing them
     first makes the interval use the responses that actually entered alpha.
+
+    The participant bootstrap resamples the :math:`S` participants of the factor's responses
+    with replacement, each drawn participant bringing all their responses: participants are
+    sorted by id, replicate :math:`b` draws ``rng.integers(0, S, size=S)`` from
+    ``rng = numpy.random.default_rng(seed)``, and alpha is recomputed on the responses drawn
+    (with the same ``nan_policy``). The interval is the percentile interval of the
+    :math:`B` alphas (:func:`numpy.quantile` at :math:`\\gamma/2` and :math:`1 -
+    \\gamma/2`, linear interpolation; replicates with an undefined alpha left out); not
+    rounded. The alphas of all replicates come from per-participant sums of the items and
+    their products, weighted by how often each participant was drawn (one matrix product per
+    chunk of replicates), so 2000 replicates take about 0.02 s per factor for 20 participants
+    and 0.2 s for 2000. At least 3 participants are needed.
 
     Examples
     --------
@@ -98,10 +137,15 @@ def cronbach_alpha_by_factor(
     >>> stats[["factor", "alpha", "n_responses", "n_items"]]
       factor     alpha  n_responses  n_items
     0      f  0.933333            4        3
+    >>> stats.at[0, "ci_method"]
+    'Feldt (responses treated as independent: no subject column)'
     """
     if not 0 < ci < 1:
         raise ValueError(f"ci must be between 0 and 1, got {ci}")
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be at least 1, got {n_boot}")
     group_columns = _as_column_list(groups)
+    subject_of = None if subject is None else _subject_of(answers, response, subject)
     matrices = _factor_matrices_by_group(
         answers, item_factors, group_columns, reverse_items, response, item, value
     )
@@ -109,20 +153,151 @@ def cronbach_alpha_by_factor(
     for group, factor, matrix in matrices:
         if nan_policy == "listwise":
             matrix = matrix.dropna(how="any")
-        alpha, ci_low, ci_high = _cronbach_alpha(matrix, nan_policy=nan_policy, ci=ci)
+        alpha, feldt_low, feldt_high = _cronbach_alpha(matrix, nan_policy=nan_policy, ci=ci)
+        n_participants: int | None = None
+        low, high, method = feldt_low, feldt_high, _FELDT_INDEPENDENT
+        if subject_of is not None:
+            codes = pd.factorize(subject_of.reindex(matrix.index), sort=True)[0]
+            n_participants = int(codes.max()) + 1 if len(codes) else 0
+            if n_participants == len(codes):
+                method = _FELDT_ONE_EACH
+            elif n_participants < _MIN_BOOTSTRAP_PARTICIPANTS:
+                low, high = np.nan, np.nan
+                method = (
+                    f"none: participant bootstrap needs {_MIN_BOOTSTRAP_PARTICIPANTS} "
+                    f"participants ({n_participants})"
+                )
+            elif np.isfinite(alpha):
+                replicates = bootstrap_alphas(matrix.to_numpy(float), codes, n_boot, seed)
+                low, high = _percentile_interval(replicates, ci)
+                method = f"participant bootstrap (B={n_boot}, seed={seed})"
         rows.append(
             {
                 **group,
                 "factor": factor,
                 "alpha": alpha,
-                "ci_low": ci_low,
-                "ci_high": ci_high,
+                "ci_low": low,
+                "ci_high": high,
+                "ci_method": method if np.isfinite(alpha) else None,
+                "feldt_ci_low": feldt_low,
+                "feldt_ci_high": feldt_high,
                 "n_responses": matrix.shape[0],
+                "n_participants": n_participants,
                 "n_items": matrix.shape[1],
             }
         )
-    columns = [*group_columns, "factor", "alpha", "ci_low", "ci_high", "n_responses", "n_items"]
-    return pd.DataFrame(rows, columns=columns)
+    columns = [*group_columns, "factor", *_ALPHA_COLUMNS]
+    out = pd.DataFrame(rows, columns=columns)
+    return out.astype({"n_participants": "Int64", "ci_method": "object"})
+
+
+_ALPHA_COLUMNS = (
+    "alpha",
+    "ci_low",
+    "ci_high",
+    "ci_method",
+    "feldt_ci_low",
+    "feldt_ci_high",
+    "n_responses",
+    "n_participants",
+    "n_items",
+)
+_FELDT_INDEPENDENT = "Feldt (responses treated as independent: no subject column)"
+_FELDT_ONE_EACH = "Feldt (one response per participant)"
+_MIN_BOOTSTRAP_PARTICIPANTS = 3
+#: Replicates x participants per chunk of the bootstrap (bounds its memory to ~16 MB).
+_BOOTSTRAP_CHUNK_CELLS = 2_000_000
+
+
+def bootstrap_alphas(
+    values: np.ndarray, subject_codes: np.ndarray, n_boot: int = 2000, seed: int = 42
+) -> np.ndarray:
+    """Cronbach's alpha of ``n_boot`` participant-bootstrap samples of a responses x items array.
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        Responses x items; NaN for an unanswered item (covariances are then pairwise, as
+        :func:`pingouin.cronbach_alpha` with ``nan_policy="pairwise"``).
+    subject_codes : numpy.ndarray
+        Participant of each response as codes ``0 .. S - 1`` (every code used).
+    n_boot : int
+        Replicates, :math:`B`.
+    seed : int
+        Seed of :func:`numpy.random.default_rng`.
+
+    Returns
+    -------
+    numpy.ndarray
+        :math:`B` alphas (NaN where a replicate's alpha is undefined). Replicate :math:`b`
+        holds the responses of the participants ``rng.integers(0, S, size=S)`` (the
+        :math:`b`-th such draw), each with all of their responses, so a loop calling
+        :func:`pingouin.cronbach_alpha` on those rows gives the same numbers.
+
+    Notes
+    -----
+    For items :math:`j, l`, the covariance over the responses answering both is
+    :math:`(P_{jl} - X_{jl} X_{lj} / N_{jl}) / (N_{jl} - 1)` with :math:`N_{jl}` the count,
+    :math:`X_{jl}` the sum of item :math:`j` and :math:`P_{jl}` the sum of products over
+    those responses. Each is a sum over participants, so a replicate's is the per-participant
+    sums weighted by the times each participant was drawn: one matrix product for all
+    replicates of a chunk. Items are centred first (alpha does not change) to keep the
+    differences of sums accurate.
+    """
+    n, k = values.shape
+    n_subjects = int(subject_codes.max()) + 1
+    present = ~np.isnan(values)
+    centred = np.where(present, values - np.nanmean(values, axis=0), 0.0)
+    answered = present.astype(float)
+    per_response = np.concatenate(
+        [
+            (answered[:, :, None] * answered[:, None, :]).reshape(n, k * k),
+            (centred[:, :, None] * answered[:, None, :]).reshape(n, k * k),
+            (centred[:, :, None] * centred[:, None, :]).reshape(n, k * k),
+        ],
+        axis=1,
+    )
+    per_subject = np.zeros((n_subjects, per_response.shape[1]))
+    np.add.at(per_subject, subject_codes, per_response)
+    rng = np.random.default_rng(seed)
+    chunk = max(1, _BOOTSTRAP_CHUNK_CELLS // n_subjects)
+    alphas = np.empty(n_boot)
+    for start in range(0, n_boot, chunk):
+        size = min(chunk, n_boot - start)
+        draws = rng.integers(0, n_subjects, size=(size, n_subjects))
+        cells = draws + (np.arange(size) * n_subjects)[:, None]
+        weights = np.bincount(cells.ravel(), minlength=size * n_subjects).reshape(size, n_subjects)
+        sums = (weights @ per_subject).reshape(size, 3, k, k)
+        count, total, products = sums[:, 0], sums[:, 1], sums[:, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            covariance = (products - total * np.swapaxes(total, 1, 2) / count) / (count - 1)
+            alphas[start : start + size] = (k / (k - 1)) * (
+                1 - np.trace(covariance, axis1=1, axis2=2) / covariance.sum(axis=(1, 2))
+            )
+    alphas[~np.isfinite(alphas)] = np.nan
+    return alphas
+
+
+def _percentile_interval(replicates: np.ndarray, ci: float) -> tuple[float, float]:
+    finite = replicates[np.isfinite(replicates)]
+    if finite.size == 0:
+        return np.nan, np.nan
+    tail = 1 - ci
+    low, high = np.quantile(finite, [tail / 2, 1 - tail / 2])
+    return float(low), float(high)
+
+
+def _subject_of(answers: pd.DataFrame, response: str, subject: str) -> pd.Series:
+    """The participant of each response id, or ValueError when one is missing or ambiguous."""
+    require_columns(answers, [response, subject], name="answers")
+    pairs = answers[[response, subject]].drop_duplicates()
+    if pairs[subject].isna().any():
+        raise ValueError(f"{int(pairs[subject].isna().sum())} response(s) have no {subject!r}")
+    shared = pairs[response].duplicated(keep=False)
+    if shared.any():
+        example = sorted(map(str, pairs.loc[shared, response].unique()[:3]))
+        raise ValueError(f"response(s) with more than one {subject!r}, e.g. {example}")
+    return pairs.set_index(response)[subject]
 
 
 def item_total_correlations(

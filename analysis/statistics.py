@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis import figures, quality, reliability, stats
+from analysis import figures, mixed, quality, reliability, stats
 from analysis.frames import (
     TRIAL_STATUS_COMPLETED,
     check_answers,
@@ -79,10 +79,17 @@ MISSING_DATA_POLICY: tuple[str, ...] = (
     "Table I treats participant x condition means as independent observations, as the "
     "reference paper does; factors enter on their raw scale so the sums of squares compare "
     "with the paper's.",
-    "Table III uses every completed robot trial with both values (pairwise deletion, n per "
-    "pair); rm_corr removes differences between participants.",
+    "Table III correlates blocks (one row per participant x robot condition, the unit the "
+    "questionnaire measures): each robot metric is averaged over the block's completed trials "
+    "(missing values ignored; a block without the metric drops out of its pairs), n counts "
+    "blocks per pair (table_3_unit; 'trial' only on request); rm_corr removes differences "
+    "between participants.",
+    "Linear mixed models use every observation (a participant missing a condition is kept): "
+    "a row per questionnaire response for the factors, per completed robot trial for the "
+    "metrics (the scenario as a fixed effect); nothing is averaged.",
     "Cronbach's alpha and item-total correlations use responses that answered every item of "
-    "the factor (listwise); responses of one participant in several conditions are pooled.",
+    "the factor (listwise); responses of one participant in several conditions are pooled, so "
+    "the pooled alpha's CI is a participant bootstrap (ci_method), Feldt's kept beside it.",
 )
 
 _PLANNING_NOTE = (
@@ -108,6 +115,7 @@ def study_statistics(
     min_seconds_per_item: float = 1.0,
     minimum_times: pd.DataFrame | None = None,
     robot_baselines: pd.DataFrame | None = None,
+    table_3_unit: str = "block",
 ) -> dict[str, Any]:
     """Every statistic of the study, as plain JSON-ready values.
 
@@ -137,6 +145,11 @@ def study_statistics(
         faster than the task allows are flagged. Without it the time checks are skipped.
     robot_baselines : pandas.DataFrame, optional
         The robot-alone runs (:mod:`analysis.frames`), checked against ``minimum_times``.
+    table_3_unit : {"block", "trial"}
+        Unit of Table III (``unit`` of :func:`analysis.stats.correlation_table`): ``"block"``
+        (default), one row per participant x robot condition with the metrics averaged over
+        its completed trials, the unit the questionnaire measures; ``"trial"`` repeats each
+        block's factor scores on every trial (n too large, p too small), on request only.
 
     Returns
     -------
@@ -156,8 +169,11 @@ def study_statistics(
         * ``missing_data``: :data:`MISSING_DATA_POLICY`.
         * ``sample``: :func:`analysis.stats.demographics` plus ``status`` counts.
         * ``reliability``: ``alpha`` (per instrument and factor: ``alpha, ci_low, ci_high,
-          n_responses, n_items, note``, the note from :func:`alpha_note`, None when the
-          value can be read), ``alpha_by_condition`` (the same per condition) and
+          ci_method, feldt_ci_low, feldt_ci_high, n_responses, n_participants, n_items,
+          note``, the note from :func:`alpha_note`, None when the value can be read;
+          ``ci_low, ci_high`` are the interval ``ci_method`` names: the participant
+          bootstrap, ``"participant bootstrap (B=2000, seed=42)"``, when participants gave
+          several responses, else Feldt's), ``alpha_by_condition`` (the same per condition) and
           ``item_total`` (``r_item_rest, alpha_if_deleted, n`` per item).
         * ``caveats``: sentences saying which numbers rest on too small a sample (today:
           alphas from fewer responses than items, and negative alphas); empty when none.
@@ -169,11 +185,20 @@ def study_statistics(
           n_subjects, note``).
         * ``posthoc``: ``paired_t`` and ``wilcoxon``, :func:`analysis.stats.posthoc_table`
           rows (Holm within each metric).
+        * ``mixed_models``: one row per measure (factors, then metrics) of
+          :func:`analysis.mixed.mixed_model_table`: ``measure, group, unit, n_obs,
+          n_participants, formula, lme4_formula, lme4_null_formula, lrt_chi2, lrt_df,
+          lrt_p, loglik_ml_full, loglik_ml_null, var_participant, var_residual, converged,
+          note``, with ``emmeans`` (``condition, estimate, se, ci_low, ci_high``) and
+          ``contrasts`` (``a, b, estimate, se, z, p, p_holm``) as lists. Factors: a row per
+          response, all conditions; metrics: a row per completed robot trial, robot
+          conditions, the scenario as a fixed effect.
         * ``table_2``: :func:`analysis.stats.descriptives` rows (``metric, condition, mean,
           sd, se, n``), n counting participants.
         * ``table_3``: :func:`analysis.stats.correlation_table` rows (``x`` metric, ``y``
-          factor, ``n, pearson_r, pearson_p, spearman_rho, spearman_p, rm_r, rm_p, rm_dof,
-          note``).
+          factor, ``unit, n, pearson_r, pearson_p, spearman_rho, spearman_p, rm_r, rm_p,
+          rm_dof, note``); ``unit`` is ``table_3_unit`` and ``n`` counts blocks (or trials).
+        * ``table_3_unit``: ``"block"`` or ``"trial"``, the unit of Table III.
         * ``planning``: ``power``, ``alpha``, ``note``, ``rows``
           (:func:`analysis.power.power_table` plus ``np2_source`` = ``"observed"`` or
           ``"assumed"``) and ``n_required_max``, the largest ``n_required`` over the
@@ -222,7 +247,7 @@ def study_statistics(
     )
     completed = trials.loc[
         trials["status"] == TRIAL_STATUS_COMPLETED,
-        ["participant", "condition", "condition_kind", *METRICS, *norm],
+        ["participant", "condition", "condition_kind", "scenario", *METRICS, *norm],
     ]
     completed = completed.assign(condition=completed["condition"].astype(as_condition))
     robot_trials = completed[completed["condition_kind"] == "robot"].assign(
@@ -271,13 +296,17 @@ def study_statistics(
             "paired_t": _records(both(stats.posthoc_table)),
             "wilcoxon": _records(both(stats.posthoc_table, parametric=False)),
         },
+        "mixed_models": _mixed_models(scores, robot_trials, norm, metrics),
         "table_2": _records(
             _stacked(
                 stats.descriptives(scores, norm, subject="participant"),
                 stats.descriptives(completed, metrics, subject="participant"),
             )
         ),
-        "table_3": _records(stats.correlation_table(robot_trials, metrics, norm)),
+        "table_3": _records(
+            stats.correlation_table(robot_trials, metrics, norm, unit=table_3_unit)
+        ),
+        "table_3_unit": table_3_unit,
         "planning": _planning(rm_anova, factors, power, alpha, assumed_np2),
         "quality": data_quality(
             answers,
@@ -321,6 +350,41 @@ def _stacked(factor_rows: pd.DataFrame, metric_rows: pd.DataFrame) -> pd.DataFra
     return out[["group", *[c for c in out.columns if c != "group"]]]
 
 
+def _mixed_models(
+    scores: pd.DataFrame, robot_trials: pd.DataFrame, norm: list[str], metrics: list[str]
+) -> list[dict[str, Any]]:
+    """The mixed models of the factors (a row per response) and of the metrics (a row per
+    robot trial, the scenario a fixed effect), each with its EMMs and contrasts as lists."""
+    fitted = (
+        ("factor", mixed.mixed_model_table(scores, norm, unit="response")),
+        (
+            "metric",
+            mixed.mixed_model_table(robot_trials, metrics, covariates=["scenario"], unit="trial"),
+        ),
+    )
+    rows = []
+    for group, tables in fitted:
+        emmeans, contrasts = _records(tables.emmeans), _records(tables.contrasts)
+        for model in _records(tables.models):
+            measure = model.pop("measure")
+            rows.append(
+                {
+                    "measure": measure,
+                    "group": group,
+                    **model,
+                    "emmeans": [_without(r, "measure") for r in emmeans if r["measure"] == measure],
+                    "contrasts": [
+                        _without(r, "measure") for r in contrasts if r["measure"] == measure
+                    ],
+                }
+            )
+    return rows
+
+
+def _without(row: Mapping[str, Any], key: str) -> dict[str, Any]:
+    return {k: v for k, v in row.items() if k != key}
+
+
 def _counts(
     answers: pd.DataFrame,
     responses: pd.DataFrame,
@@ -348,17 +412,21 @@ def _reliability(
     for instrument, item_factors in instrument_factors.items():
         # Only the columns the functions read: they copy and check their input.
         rows = answers.loc[
-            answers["instrument"] == instrument, ["response_id", "item", "value", "condition"]
+            answers["instrument"] == instrument,
+            ["response_id", "participant", "item", "value", "condition"],
         ]
         if rows.empty:
             continue
+        # subject: a participant's responses in several conditions are resampled together.
         overall.append(
-            _with_alpha_notes(reliability.cronbach_alpha_by_factor(rows, item_factors)).assign(
-                instrument=instrument
-            )
+            _with_alpha_notes(
+                reliability.cronbach_alpha_by_factor(rows, item_factors, subject="participant")
+            ).assign(instrument=instrument)
         )
         per_condition = _with_alpha_notes(
-            reliability.cronbach_alpha_by_factor(rows, item_factors, groups="condition")
+            reliability.cronbach_alpha_by_factor(
+                rows, item_factors, groups="condition", subject="participant"
+            )
         )
         rank = {c: i for i, c in enumerate(order)}
         per_condition = per_condition.assign(

@@ -45,6 +45,7 @@ import scipy.stats
 from analysis._checks import require_columns
 
 __all__ = [
+    "CORRELATION_UNITS",
     "aggregate_repeats",
     "anova_table",
     "correlation_table",
@@ -956,10 +957,15 @@ def descriptives(
 # --------------------------------------------------------------------------------------------
 
 
-def _nan_corr_row(x: str, y: str, n: int, note: str) -> dict[str, Any]:
+#: Units :func:`correlation_table` correlates at.
+CORRELATION_UNITS: tuple[str, ...] = ("block", "trial")
+
+
+def _nan_corr_row(x: str, y: str, n: int, note: str, unit: str = "block") -> dict[str, Any]:
     return {
         "x": x,
         "y": y,
+        "unit": unit,
         "n": n,
         "pearson_r": np.nan,
         "pearson_p": np.nan,
@@ -1017,21 +1023,35 @@ def correlation_table(
     ys: Sequence[str],
     *,
     subject: str | None = "participant",
+    unit: str = "block",
+    block: str = "condition",
 ) -> pd.DataFrame:
-    """Correlation of every x metric with every y factor across observations (Table III).
+    """Correlation of every x metric with every y factor across blocks or trials (Table III).
 
     Parameters
     ----------
     data : pandas.DataFrame
-        One row per observation (e.g. per trial, or per participant and condition) with the
-        robot-centered metrics and the questionnaire factors as columns.
+        One row per trial (or already one per block) with the robot-centered metrics and the
+        questionnaire factors of its block as columns.
     xs : sequence of str
         Numeric columns for x (the robot-centered metrics).
     ys : sequence of str
         Numeric columns for y (the RoSAS factors).
     subject : str or None
-        Column with the subject identifier, used by the repeated-measures correlation. None
-        skips it (``rm_*`` columns NaN).
+        Column with the subject identifier, used by the repeated-measures correlation and,
+        with ``block``, to find the blocks. None skips rm_corr (``rm_*`` columns NaN) and is
+        only allowed with ``unit="trial"``.
+    unit : {"block", "trial"}
+        What a row of the correlation is. ``"block"`` (default): one row per subject x
+        ``block``, the unit the questionnaire measures (one questionnaire per block): each
+        column is the mean of the block's non-missing values (:func:`aggregate_repeats`), so
+        a metric averages the block's trials and a factor keeps its block's score; a block
+        without any value of a column drops out of that column's pairs only. ``"trial"``:
+        the rows as given, which repeats a block's factor score on each of its trials and
+        overstates n (p-values too small); only as an explicit, labelled choice.
+    block : str
+        Column that, with ``subject``, identifies a block (default ``"condition"``: one block
+        per participant and condition). Used with ``unit="block"`` only.
 
     Returns
     -------
@@ -1039,7 +1059,8 @@ def correlation_table(
         One row per pair, x varying slowest:
 
         * ``x``, ``y``: the two columns.
-        * ``n``: observations with both values present (pairwise deletion).
+        * ``unit``: ``"block"`` or ``"trial"``, what ``n`` counts.
+        * ``n``: blocks (or trials) with both values present (pairwise deletion).
         * ``pearson_r``, ``pearson_p``: :math:`r = \\frac{\\sum (x_i - \\bar{x})(y_i -
           \\bar{y})}{\\sqrt{\\sum (x_i - \\bar{x})^2 \\sum (y_i - \\bar{y})^2}}` and its
           two-sided p-value from :math:`t = r \\sqrt{(n - 2) / (1 - r^2)}` on :math:`n - 2`
@@ -1056,6 +1077,9 @@ def correlation_table(
 
     Notes
     -----
+    With ``unit="block"`` the repeated-measures correlation has :math:`S` subjects and
+    :math:`n` blocks: :math:`dof = n - S - 1`.
+
     Degenerate pairs never raise: fewer than 3 complete pairs or a constant variable gives NaN
     everywhere; fewer than 3 subjects, a single observation per subject or no within-subject
     variation gives NaN ``rm_*`` only. Pearson and Spearman come from :mod:`scipy.stats`,
@@ -1069,17 +1093,32 @@ def correlation_table(
     >>> from analysis.stats import correlation_table
     >>> df = pd.DataFrame(
     ...     {
-    ...         "participant": [1, 1, 2, 2, 3, 3],
-    ...         "R_haza": [0.1, 0.5, 0.2, 0.6, 0.3, 0.4],
-    ...         "warmth": [0.7, 0.4, 0.6, 0.2, 0.5, 0.5],
+    ...         "participant": [1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3],
+    ...         "condition": ["A", "A", "B", "B"] * 3,
+    ...         "R_haza": [0.1, 0.3, 0.5, 0.5, 0.2, 0.2, 0.6, 0.6, 0.3, 0.3, 0.4, 0.4],
+    ...         "warmth": [0.7, 0.7, 0.4, 0.4, 0.6, 0.6, 0.2, 0.2, 0.5, 0.5, 0.5, 0.5],
     ...     }
     ... )
     >>> res = correlation_table(df, ["R_haza"], ["warmth"])
-    >>> res[["x", "y", "n", "pearson_r", "rm_r", "rm_dof"]].round(3)
-            x       y  n  pearson_r   rm_r  rm_dof
-    0  R_haza  warmth  6     -0.962 -0.975       2
+    >>> res[["x", "y", "unit", "n", "pearson_r", "rm_r", "rm_dof"]].round(3)
+            x       y   unit  n  pearson_r   rm_r  rm_dof
+    0  R_haza  warmth  block  6     -0.948 -0.981       2
+    >>> correlation_table(df, ["R_haza"], ["warmth"], unit="trial")[["unit", "n", "rm_dof"]]
+        unit   n  rm_dof
+    0  trial  12       8
     """
     xs, ys = _dv_list(xs), _dv_list(ys)
+    if unit not in CORRELATION_UNITS:
+        raise ValueError(f"unit must be one of {list(CORRELATION_UNITS)}, got {unit!r}")
+    if unit == "block":
+        if subject is None:
+            raise ValueError(
+                'unit="block" needs the subject column to find the blocks; pass subject= or '
+                'unit="trial"'
+            )
+        data = aggregate_repeats(
+            data, list(dict.fromkeys([*xs, *ys])), within=block, subject=subject
+        )
     require_columns(data, [*xs, *ys, *([subject] if subject is not None else [])], name="data")
     columns = {c: _as_float(data[c]).to_numpy() for c in dict.fromkeys([*xs, *ys])}
     if subject is not None:
@@ -1098,11 +1137,11 @@ def correlation_table(
             same_rows = bool(np.array_equal(keep, all_present))
             n = int(keep.sum())
             if n < 3:
-                rows.append(_nan_corr_row(x, y, n, f"fewer than 3 complete pairs ({n})"))
+                rows.append(_nan_corr_row(x, y, n, f"fewer than 3 complete pairs ({n})", unit))
                 continue
             constant = [c for c, v in ((x, xv), (y, yv)) if np.ptp(v) == 0]
             if constant:
-                rows.append(_nan_corr_row(x, y, n, f"constant: {', '.join(constant)}"))
+                rows.append(_nan_corr_row(x, y, n, f"constant: {', '.join(constant)}", unit))
                 continue
             pearson = scipy.stats.pearsonr(xv, yv)
             if same_rows:
@@ -1113,7 +1152,7 @@ def correlation_table(
                 spearman = scipy.stats.pearsonr(full_ranks[x], full_ranks[y])
             else:
                 spearman = scipy.stats.spearmanr(xv, yv)
-            row = _nan_corr_row(x, y, n, "")
+            row = _nan_corr_row(x, y, n, "", unit)
             row.update(
                 pearson_r=float(pearson.statistic),
                 pearson_p=float(pearson.pvalue),

@@ -14,8 +14,9 @@ DEMO_SLUG = "demo"
 DEMO_NAME = "Demo: carton task (paper replication)"
 DEMO_DESCRIPTION = (
     "SYNTHETIC DATA: 20 invented participants whose condition means are calibrated to the "
-    "reference paper's Table II (analysis.synthetic). Use it to see what the results look "
-    "like; enrol real participants in a study of your own."
+    "reference paper's Table II and whose metric-factor correlations to its Table III "
+    "(analysis.synthetic). Use it to see what the results look like; enrol real participants "
+    "in a study of your own."
 )
 DEMO_PARTICIPANTS = 20
 DEMO_SEED = 7

@@ -46,8 +46,8 @@ def test_html_shows_the_study_and_every_section(html, result):
 def test_html_tables_are_the_report_sections(html, result):
     tables = html_tables(result)
     assert list(tables) == ["sample", "missing-data", "alpha", "reliability", "table-1",
-                            "rm-anova", "friedman", "posthoc", "table-2", "table-3", "planning",
-                            "quality"]  # fmt: skip
+                            "rm-anova", "friedman", "posthoc", "mixed-models", "table-2",
+                            "table-3", "planning", "quality"]  # fmt: skip
     warmth = next(r for r in result["reliability"]["alpha"] if r["factor"] == "warmth")
     assert f"<td>Warmth</td><td>{warmth['alpha']:.3f}</td>" in tables["alpha"]  # the short form
     for key, fragment in ((k, v) for k, v in tables.items() if k != "alpha"):

@@ -8,15 +8,16 @@ from analysis.latex import to_latex
 from tests.analysis.factories import rows_by
 
 
-def test_latex_has_five_booktabs_tables_with_consistent_rows(result):
+def test_latex_has_six_booktabs_tables_with_consistent_rows(result):
     latex = to_latex(result)
     tables = re.findall(r"\\begin\{table\}.*?\\end\{table\}", latex, flags=re.S)
-    assert len(tables) == 5
+    assert len(tables) == 6
     labels = [re.search(r"\\label\{([^}]*)\}", t).group(1) for t in tables]
     assert labels == [
         "tab:reliability",
         "tab:anova",
         "tab:rm-anova",
+        "tab:mixed-models",
         "tab:descriptives",
         "tab:correlations",
     ]

@@ -396,7 +396,9 @@ def test_an_alpha_from_fewer_responses_than_items_carries_the_caveat_everywhere(
     latex = to_latex(result)
     reliability = latex.split(r"\label{tab:reliability}")[0].rsplit(r"\begin{table}", 1)[1]
     assert r"3 responses for 4 items: with fewer responses than items alpha" in reliability
-    assert re.search(r"Warmth & 0\.833\$\^\{\\dagger\}\$ & \[[-0-9.]+, [-0-9.]+\] & 3 & 4", latex)
+    # The 3 responses come from one participant: no participant bootstrap, so no CI ("--").
+    assert warmth["ci_method"] == "none: participant bootstrap needs 3 participants (1)"
+    assert re.search(r"Warmth & 0\.833\$\^\{\\dagger\}\$ & -- & 3 & 4", latex)
 
 
 def test_a_negative_alpha_from_enough_responses_is_explained():

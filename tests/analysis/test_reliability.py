@@ -83,7 +83,11 @@ def test_alpha_of_the_hand_case() -> None:
         "alpha",
         "ci_low",
         "ci_high",
+        "ci_method",
+        "feldt_ci_low",
+        "feldt_ci_high",
         "n_responses",
+        "n_participants",
         "n_items",
     ]
     assert stats["alpha"].iloc[0] == pytest.approx(HAND_ALPHA)

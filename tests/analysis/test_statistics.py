@@ -111,20 +111,24 @@ def test_table_2_describes_participants_per_condition_with_hh_only_for_r_extra_h
     assert cells[("warmth_norm", "TDP")]["se"] == pytest.approx(warmth.std() / math.sqrt(20))
 
 
-def test_table_3_correlates_every_completed_robot_trial(result, study):
+def test_table_3_correlates_the_blocks_of_completed_robot_trials(result, study):
     table = {(r["x"], r["y"]): r for r in result["table_3"]}
     robot = study.trials[
         (study.trials["status"] == "completed") & (study.trials["condition_kind"] == "robot")
     ]
+    blocks = robot.groupby(["participant", "condition"], observed=True)[
+        ["R_haza", "warmth_norm"]
+    ].mean()
     row = table[("R_haza", "warmth_norm")]
-    assert row["n"] == 160
-    # HH's R_extra_h is not mixed in: the correlations are over robot trials only.
-    assert table[("R_extra_h", "discomfort_norm")]["n"] == 160
-    # reference: numpy.corrcoef and pingouin.rm_corr on the same 160 trials
+    assert result["table_3_unit"] == row["unit"] == "block"
+    assert row["n"] == len(blocks) == 80  # 20 participants x 4 robot conditions
+    # HH's R_extra_h is not mixed in: the correlations are over robot blocks only.
+    assert table[("R_extra_h", "discomfort_norm")]["n"] == 80
+    # reference: numpy.corrcoef and pingouin.rm_corr on the same 80 blocks
     assert row["pearson_r"] == pytest.approx(
-        np.corrcoef(robot["R_haza"], robot["warmth_norm"])[0, 1]
+        np.corrcoef(blocks["R_haza"], blocks["warmth_norm"])[0, 1]
     )
-    rm = pg.rm_corr(data=robot, x="R_haza", y="warmth_norm", subject="participant")
+    rm = pg.rm_corr(data=blocks.reset_index(), x="R_haza", y="warmth_norm", subject="participant")
     assert row["rm_r"] == pytest.approx(rm["r"].iat[0]) and row["rm_dof"] == rm["dof"].iat[0]
 
 

@@ -487,7 +487,7 @@ def test_rm_corr_matches_pingouin_documented_example():
     # reference: pingouin 0.7.0 rm_corr docstring (pg.read_dataset("rm_corr")):
     # r -0.50677, dof 38, pval 0.000847
     df = pg.read_dataset("rm_corr")
-    row = correlation_table(df, ["pH"], ["PacO2"], subject="Subject").iloc[0]
+    row = correlation_table(df, ["pH"], ["PacO2"], subject="Subject", unit="trial").iloc[0]
     assert row["rm_r"] == pytest.approx(-0.50677, abs=1e-5)
     assert row["rm_dof"] == 38
     assert row["rm_p"] == pytest.approx(0.000847, abs=1e-6)
@@ -502,7 +502,7 @@ def test_rm_corr_closed_form_matches_pingouin_ancova_with_unbalanced_subjects():
     subject = np.repeat(np.arange(len(sizes)), sizes)
     x = rng.normal(size=subject.size) + subject * 0.5
     df = pd.DataFrame({"participant": subject, "x": x, "y": 0.4 * x + rng.normal(size=x.size)})
-    row = correlation_table(df, ["x"], ["y"]).iloc[0]
+    row = correlation_table(df, ["x"], ["y"], unit="trial").iloc[0]
     ref = pg.rm_corr(data=df, x="x", y="y", subject="participant")
     assert row["rm_r"] == pytest.approx(ref["r"].iat[0], rel=1e-10)
     assert row["rm_p"] == pytest.approx(ref["pval"].iat[0], rel=1e-8)
@@ -519,7 +519,7 @@ def test_degenerate_correlations_yield_nan_and_a_note():
             "sparse": [0.1, np.nan, np.nan, np.nan, np.nan, 0.3],
         }
     )
-    table = correlation_table(df, ["flat", "sparse", "x"], ["y"]).set_index("x")
+    table = correlation_table(df, ["flat", "sparse", "x"], ["y"], unit="trial").set_index("x")
     assert table.loc["flat", ["pearson_r", "spearman_rho", "rm_r"]].isna().all()
     assert table.at["flat", "note"] == "constant: flat"
     assert table.at["sparse", "n"] == 2
@@ -527,14 +527,14 @@ def test_degenerate_correlations_yield_nan_and_a_note():
     assert not math.isnan(table.at["x", "rm_r"])
 
     # Two subjects: Pearson is computed, the repeated-measures correlation is not.
-    two = correlation_table(df[df["participant"] < 3], ["x"], ["y"]).iloc[0]
+    two = correlation_table(df[df["participant"] < 3], ["x"], ["y"], unit="trial").iloc[0]
     assert not math.isnan(two["pearson_r"])
     assert math.isnan(two["rm_r"])
     assert "at least 3 subjects" in two["note"]
 
     # One observation per subject: no within-subject information.
     once = df.drop_duplicates("participant")
-    row = correlation_table(once, ["x"], ["y"]).iloc[0]
+    row = correlation_table(once, ["x"], ["y"], unit="trial").iloc[0]
     assert math.isnan(row["rm_r"])
     assert "dof < 1" in row["note"]
 

@@ -109,7 +109,7 @@ def test_setup_loads_the_demo_data_and_stats_and_export_read_it(tmp_path: Path) 
     ]
     assert abs(cadrl["mean"] - 0.30) <= 0.03
     latex = hcbench(["stats", "demo", "--format", "latex"], env)
-    assert latex.count(r"\begin{table}") == 5  # reliability, Tables I-III, rm-ANOVA
+    assert latex.count(r"\begin{table}") == 6  # reliability, Tables I-III, rm-ANOVA, LMMs
     page = hcbench(["stats", "demo", "--format", "html", "--scenario", "coinciding"], env)
     assert page.startswith("<!DOCTYPE html>") and "Synthetic data." in page
 

@@ -56,7 +56,7 @@ def test_html_report_is_self_contained(
     assert "default-src 'none'" in csp and "connect-src" not in csp
 
 
-def test_latex_has_the_five_tables(
+def test_latex_has_the_six_tables(
     client: TestClient, db: Session, viewer_headers: dict[str, str]
 ) -> None:
     data = factories.make_small_study(db)
@@ -64,7 +64,9 @@ def test_latex_has_the_five_tables(
         f"/api/studies/{data.study.slug}/statistics?format=latex", headers=viewer_headers
     )
     assert response.status_code == 200
-    assert response.text.count(r"\begin{table}") == 5  # reliability, Tables I-III, rm-ANOVA
+    # reliability, Tables I-III, rm-ANOVA, mixed models
+    assert response.text.count(r"\begin{table}") == 6
+    assert r"\label{tab:mixed-models}" in response.text
     assert r"\label{tab:descriptives}" in response.text
     assert r"\label{tab:reliability}" in response.text
 
