@@ -36,6 +36,7 @@ from analysis.scoring import factor_scores, pivot_factor_scores
 __all__ = [
     "ANSWER_COLUMNS",
     "COLUMNS",
+    "LIST_DTYPES",
     "METRIC_MISSING_COLUMNS",
     "PARTICIPANT_COLUMNS",
     "RESPONSE_COLUMNS",
@@ -71,18 +72,40 @@ class ColumnSpec:
     name : str
         Column name.
     dtype : str
-        Logical type: ``"int"``, ``"float"``, ``"str"``, ``"bool"``, ``"datetime"`` (UTC) or
-        ``"list"``.
+        Logical type: ``"int"`` (a nullable integer), ``"float"``, ``"str"``, ``"bool"``,
+        ``"datetime"`` (UTC), ``"list"`` (a list of values, described by the one spec in
+        ``fields``), ``"records"`` (a list of objects, one spec per key in ``fields``) or
+        ``"json"`` (a JSON object without fixed keys).
     unit : str
         Unit, or ``""`` for identifiers, codes and counts.
     description : str
         What the value means, including when it is missing.
+    fields : tuple of ColumnSpec
+        For ``"list"`` and ``"records"``: the elements, as columns of the list's long table
+        (one row per element).
     """
 
     name: str
     dtype: str
     unit: str
     description: str
+    fields: tuple[ColumnSpec, ...] = ()
+
+
+#: The logical types whose value is a list (see :class:`ColumnSpec`).
+LIST_DTYPES = ("list", "records")
+
+_PERSON_FIELDS = (
+    ColumnSpec("track_id", "str", "", "The person's tracker id."),
+    ColumnSpec("social_time_s", "float", "s", "T_social: time closer than D_social."),
+    ColumnSpec("hazard_time_s", "float", "s", "T_hazard: time closer than D_safe."),
+    ColumnSpec(
+        "min_distance_m", "float", "m", "Smallest robot-person distance; NaN if never observed."
+    ),
+)
+_SPEED_FIELDS = (
+    ColumnSpec("speed_mps", "float", "m/s", "A robot speed sampled within D_social of a person."),
+)
 
 
 _ID_COLUMNS = (
@@ -114,8 +137,8 @@ _RESPONSE_SPECS = (
         "total_time_s",
         "float",
         "s",
-        "Time to fill in the form; from answers, the sum of the item times (NaN if one is "
-        "unknown).",
+        "Time to fill in the form: the tablet's recorded total where it recorded one, else the "
+        "sum of the item times (NaN if one is unknown).",
     ),
     ColumnSpec("submitted_at", "datetime", "UTC", "When the response was submitted."),
 )
@@ -144,20 +167,22 @@ _TRIAL_INPUT_SPECS = (
     ),
     ColumnSpec("robot_duration_s", "float", "s", "T^r_h, the robot's task time in the trial."),
     ColumnSpec("robot_path_length_m", "float", "m", "D^r_h, the robot's path length."),
-    ColumnSpec("collisions", "int", "", "Robot-person collisions; NaN if not recorded."),
+    ColumnSpec("collisions", "int", "", "Robot-person collisions; missing if not recorded."),
     ColumnSpec("v_max_mps", "float", "m/s", "V_max, the robot's configured maximum speed."),
     ColumnSpec(
         "people",
-        "list",
+        "records",
         "",
         "Per tracked person {track_id, social_time_s, hazard_time_s, min_distance_m}; None "
         "if not recorded.",
+        _PERSON_FIELDS,
     ),
     ColumnSpec(
         "near_speed_samples_mps",
         "list",
         "m/s",
         "Robot speeds sampled while within D_social of a person; None if not recorded.",
+        _SPEED_FIELDS,
     ),
 )
 
@@ -186,7 +211,13 @@ _PARTICIPANT_SPECS = (
     ColumnSpec("participant", "str", "", "Participant code (pseudonymous)."),
     ColumnSpec("status", "str", "", "enrolled, in_session, completed or withdrawn."),
     ColumnSpec("sequence_row", "int", "", "Row of the counterbalancing plan (0-based)."),
-    ColumnSpec("sequence", "list", "", "The participant's condition order."),
+    ColumnSpec(
+        "sequence",
+        "list",
+        "",
+        "The participant's condition order.",
+        (ColumnSpec("condition", "str", "", "Condition code at this place of the order."),),
+    ),
     ColumnSpec("age", "int", "years", "Age; NaN if not given."),
     ColumnSpec("gender", "str", "", "man, woman, non_binary, self_described, prefer_not_to_say."),
     ColumnSpec(
@@ -234,8 +265,9 @@ def codebook() -> pd.DataFrame:
     -------
     pandas.DataFrame
         One row per (frame, column) in the order of :data:`COLUMNS`: ``frame``, ``column``,
-        ``dtype``, ``unit``, ``description``. Factor columns are not listed: they depend on
-        the instruments (see :func:`factor_columns`).
+        ``dtype``, ``unit``, ``description``, ``fields`` (the element names of a list column,
+        comma-separated; empty otherwise). Factor columns are not listed: they depend on the
+        instruments (see :func:`factor_columns`).
 
     Examples
     --------
@@ -251,6 +283,7 @@ def codebook() -> pd.DataFrame:
                 "dtype": spec.dtype,
                 "unit": spec.unit,
                 "description": spec.description,
+                "fields": ", ".join(f.name for f in spec.fields),
             }
             for frame, specs in COLUMNS.items()
             for spec in specs

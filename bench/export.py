@@ -8,9 +8,13 @@ Each measurement runs in a fresh spawned process, so its peak RSS (VmHWM) is its
   the code path of ``GET /api/studies/{slug}/export/answers.{fmt}`` (batches of 50,000 rows
   from a streamed query, corrections applied, response metadata joined per batch, each batch
   encoded before the next is read), bytes counted and dropped as a client would consume them;
-* baseline: ``pandas.read_sql`` of the same rows (the same joins) and ``DataFrame.to_csv``.
+* baseline: ``pandas.read_sql`` of the same rows (the same joins) and ``DataFrame.to_csv``;
+* the derived datasets (issue 14) of the same study as CSV: ``cells``, ``wide`` and
+  ``quality-flags`` (their rate counts the study's answer rows, which they read and score),
+  and ``trajectories``, with 250 robot summaries of 4,000 trajectory samples each added to the
+  study (1,000,000 sample rows; its rate counts those rows).
 
-Targets (issue 6): >= 200,000 rows/s and peak RSS <= 300 MB.
+Targets (issue 6, issue 14): >= 200,000 rows/s and peak RSS <= 300 MB.
 """
 
 from __future__ import annotations
@@ -27,6 +31,11 @@ TARGET_ROWS_PER_S = 200_000
 TARGET_PEAK_RSS_MB = 300
 ITEMS_PER_RESPONSE = 18
 BLOCKS = 5
+#: Robot summaries with a trajectory, and samples per summary (robot poses, then two people).
+TRAJECTORY_SUMMARIES = 250
+ROBOT_SAMPLES, PERSON_SAMPLES = 3_000, 500
+#: The derived datasets measured (CSV) besides answers in every format.
+DERIVED_DATASETS = ("cells", "wide", "quality-flags", "trajectories")
 
 
 def run(quick: bool) -> dict[str, Any]:
@@ -35,6 +44,7 @@ def run(quick: bool) -> dict[str, Any]:
         url = f"sqlite:///{Path(directory) / 'bench.sqlite3'}"
         started = time.perf_counter()
         answer_rows = _seed(url, rows)
+        sample_rows = _seed_trajectories(url, max(1, TRAJECTORY_SUMMARIES * rows // 1_000_000))
         seed_s = time.perf_counter() - started
         context = multiprocessing.get_context("spawn")
         results = {}
@@ -43,12 +53,17 @@ def run(quick: bool) -> dict[str, Any]:
             ("hcbench json", "json"),
             ("hcbench parquet", "parquet"),
         ):
-            results[name] = _in_child(context, _measure_export, url, fmt)
+            results[name] = _in_child(context, _measure_export, url, f"answers.{fmt}")
         results["pandas read_sql + to_csv"] = _in_child(context, _measure_baseline, url, "csv")
+        for dataset in DERIVED_DATASETS:
+            figures = _in_child(context, _measure_export, url, f"{dataset}.csv")
+            figures["counted_rows"] = sample_rows if dataset == "trajectories" else answer_rows
+            results[f"hcbench {dataset}.csv"] = figures
     for figures in results.values():
-        figures["rows_per_s"] = round(answer_rows / figures["seconds"])
+        figures["rows_per_s"] = round(figures.get("counted_rows", answer_rows) / figures["seconds"])
     return {
         "answer_rows": answer_rows,
+        "trajectory_rows": sample_rows,
         "seed_s": round(seed_s, 1),
         "results": results,
         "targets": {"rows_per_s": TARGET_ROWS_PER_S, "peak_rss_mb": TARGET_PEAK_RSS_MB},
@@ -57,16 +72,19 @@ def run(quick: bool) -> dict[str, Any]:
 
 def report(result: dict[str, Any]) -> list[str]:
     lines = [
-        f"{result['answer_rows']:,} answer rows (seeding {result['seed_s']} s, not timed)",
+        f"{result['answer_rows']:,} answer rows, {result.get('trajectory_rows', 0):,} trajectory"
+        f" samples (seeding {result['seed_s']} s, not timed); rows/s counts answer rows, except"
+        " for trajectories (samples)",
         "",
-        "| export | seconds | rows/s | MB out | RSS before MB | peak RSS MB | target |",
-        "|---|---:|---:|---:|---:|---:|---|",
+        "| export | seconds | rows/s | rows out | MB out | RSS before MB | peak RSS MB | target |",
+        "|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for name, r in result["results"].items():
         ok = r["rows_per_s"] >= TARGET_ROWS_PER_S and r["peak_rss_mb"] <= TARGET_PEAK_RSS_MB
         verdict = "met" if ok else "MISSED"
         lines.append(
-            f"| {name} | {r['seconds']:.2f} | {r['rows_per_s']:,} | {r['bytes'] / 1e6:.0f} "
+            f"| {name} | {r['seconds']:.2f} | {r['rows_per_s']:,} | {r.get('rows_out', '')} "
+            f"| {r['bytes'] / 1e6:.0f} "
             f"| {r['rss_before_mb']:.0f} | {r['peak_rss_mb']:.0f} "
             f"| {verdict if name.startswith('hcbench') else '(baseline)'} |"
         )
@@ -89,7 +107,8 @@ def _status_mb(field: str) -> float:
     return float("nan")
 
 
-def _measure_export(url: str, fmt: str, queue: Any) -> None:
+def _measure_export(url: str, name: str, queue: Any) -> None:
+    """Export ``name`` (``dataset.fmt``) and report its time, size, rows and memory."""
     from app.db import make_engine
     from app.services import exports
     from app.services.studies import get_study
@@ -99,16 +118,22 @@ def _measure_export(url: str, fmt: str, queue: Any) -> None:
 
     with Session(engine) as session:
         study = get_study(session, "bench")
+    dataset, _, fmt = name.rpartition(".")
+    if dataset in ("cells", "wide", "quality-flags"):
+        # They run the statistics' filters and checks; a server has those modules loaded.
+        import app.services.statistics  # noqa: F401
     rss_before = _status_mb("VmRSS:")
     started = time.perf_counter()
-    size = 0
-    for chunk in exports.export_file(engine, study, "answers", fmt).chunks:
+    size = lines = 0
+    for chunk in exports.export_file(engine, study, dataset, fmt).chunks:
         size += len(chunk)
+        lines += chunk.count(b"\n") if fmt == "csv" else 0
     seconds = time.perf_counter() - started
     queue.put(
         {
             "seconds": round(seconds, 3),
             "bytes": size,
+            "rows_out": max(lines - 1, 0) if fmt == "csv" else None,
             "rss_before_mb": round(rss_before, 1),
             "peak_rss_mb": round(_status_mb("VmHWM:"), 1),
         }
@@ -262,3 +287,64 @@ def _seed(url: str, rows: int) -> int:
             connection.execute(sa.insert(Answer.__table__), batch)  # type: ignore[attr-defined]
     engine.dispose()
     return answer_id
+
+
+def _seed_trajectories(url: str, summaries: int) -> int:
+    """``summaries`` robot summaries of the study, each with a trajectory; bulk inserts."""
+    import hashlib
+    import json
+    import math
+
+    import sqlalchemy as sa
+
+    from app.db import make_engine
+    from app.models import RobotSummary
+
+    engine = make_engine(url)
+    start = datetime(2026, 1, 5, 9, tzinfo=UTC)
+    with engine.begin() as connection:
+        study_id = connection.execute(
+            sa.text("SELECT id FROM studies WHERE slug = 'bench'")
+        ).scalar()
+        rows = []
+        for s in range(summaries):
+            robot = [
+                [0.1 * i, 0.03 * i, math.sin(i / 50), (s + i) % 628 / 100]
+                for i in range(ROBOT_SAMPLES)
+            ]
+            people = {
+                f"p{k}": [
+                    [0.6 * i, 1.0 + k + 0.01 * i, 2.0 - 0.02 * i] for i in range(PERSON_SAMPLES)
+                ]
+                for k in (1, 2)
+            }
+            payload = json.dumps({"trajectory": {"robot": robot, "people": people}})
+            rows.append(
+                {
+                    "message_id": str(uuid.UUID(int=s + 1)),
+                    "robot_id": "robot-1",
+                    "received_at": start,
+                    "status": "unassigned",
+                    "study_id": study_id,
+                    "started_at": start,
+                    "ended_at": start + timedelta(seconds=300),
+                    "duration_s": 300.0,
+                    "path_length_m": 90.0,
+                    "collisions": 0,
+                    "v_max_mps": 0.3,
+                    "people": [],
+                    "near_speed_samples_mps": [],
+                    "near_speed_sample_count": 0,
+                    "has_trajectory": True,
+                    "disagreements": [],
+                    "payload_sha256": hashlib.sha256(payload.encode()).hexdigest(),
+                    "raw_payload": payload,
+                }
+            )
+            if len(rows) == 50:
+                connection.execute(sa.insert(RobotSummary.__table__), rows)  # type: ignore[attr-defined]
+                rows = []
+        if rows:
+            connection.execute(sa.insert(RobotSummary.__table__), rows)  # type: ignore[attr-defined]
+    engine.dispose()
+    return summaries * (ROBOT_SAMPLES + 2 * PERSON_SAMPLES)

@@ -35,6 +35,7 @@ import pandas as pd
 import sqlalchemy as sa
 from sqlmodel import Session, select
 
+from analysis.frames import LIST_DTYPES
 from app import __version__
 from app.errors import Conflict, InvalidInput, PayloadTooLarge
 from app.models import Study, User
@@ -75,6 +76,10 @@ DATA_DIR = "data"
 # The datasets a data import needs; the others (allocation, audit, robot-summaries) are for
 # reading and are recreated by the import itself.
 _DATA_NEEDED = ("participants", "trials", "answers", "responses", "robot-baselines")
+# Columns the exports gained after the first bundles (issue 14), which the import does not
+# need: bundles made before them import with the columns empty. The datasets added since
+# (cells, wide, quality-flags, trajectories, the long list tables) are not read at all.
+_ADDED_SINCE_BUNDLE_1 = ("participant_status", "session_status")
 
 ImportMode = Literal["protocol", "data"]
 
@@ -306,8 +311,21 @@ class _Bundle:
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
             raise InvalidInput(f"Bundle member {name} is not a readable CSV ({exc}).") from None
         specs = export_service.dataset_columns(dataset, factors)
-        missing = [s.name for s in specs if s.name not in frame.columns and s.dtype != "list"]
-        missing += [s.name for s in specs if s.dtype == "list" and s.name not in frame.columns]
+        for spec in specs:
+            # A list column comes from its long member; bundles made before have it as JSON text.
+            long_name = export_service.list_dataset_name(dataset, spec.name)
+            if (
+                spec.dtype in LIST_DTYPES
+                and spec.name not in frame.columns
+                and f"{DATA_DIR}/{long_name}.csv" in self.manifest.get("files", {})
+            ):
+                key = list(export_service.dataset_key(export_service.DATASETS[dataset]))
+                long = self.frame(long_name, [])
+                frame[spec.name] = export_service.nest_list_column(frame, long, key, spec)
+        for spec in specs:
+            if spec.name in _ADDED_SINCE_BUNDLE_1 and spec.name not in frame.columns:
+                frame[spec.name] = None  # a bundle made before the column existed
+        missing = [s.name for s in specs if s.name not in frame.columns]
         if missing:
             raise InvalidInput(f"{name} lacks the columns {missing[:5]}; export it again.")
         return _typed(frame, specs, name)
@@ -318,8 +336,11 @@ def _typed(frame: pd.DataFrame, specs: list[Any], name: str) -> pd.DataFrame:
     for spec in specs:
         values = out[spec.name]
         try:
-            if spec.dtype == "list":
-                out[spec.name] = [json.loads(v) if isinstance(v, str) else None for v in values]
+            if spec.dtype in (*LIST_DTYPES, "json"):
+                out[spec.name] = [
+                    json.loads(v) if isinstance(v, str) else v if isinstance(v, list) else None
+                    for v in values
+                ]
             elif spec.dtype == "datetime":
                 out[spec.name] = pd.to_datetime(values, utc=True, format="ISO8601")
             elif spec.dtype == "bool":

@@ -7,14 +7,18 @@ is read, so the large datasets (answers, responses, robot-summaries, audit) stre
 memory; participants, trials and robot-baselines are built in memory (a few rows per
 participant).
 
-Encodings:
+Encodings (every timestamp, in CSV and JSON, is ISO 8601 with microseconds and the UTC offset:
+``2024-03-04T10:12:00.000000+00:00``, see :func:`_iso_text`; in Parquet ``timestamp[us, UTC]``):
 
-* CSV: UTF-8, a header row, ``,`` separated, empty cell for a missing value, ISO 8601 UTC
-  timestamps, ``true``/``false``; list and object cells as JSON text.
+* CSV: UTF-8, a header row, ``,`` separated, empty cell for a missing value,
+  ``true``/``false``; JSON objects (``dtype`` ``json``) as JSON text. A list column is not in
+  its dataset's CSV: each has a long dataset of its own (:func:`list_dataset_name`, one row per
+  element, keyed by the row's key and the element's ``position``).
 * JSON: one array of row objects (``pandas.read_json(url)`` reads it as is), ``null`` for
   missing values, lists and objects as JSON.
-* Parquet: one row group per batch, typed columns (timestamps in UTC microseconds), list and
-  object cells as JSON text, and the key/value metadata of :func:`export_metadata`.
+* Parquet: one row group per batch, typed columns (nullable integers, which pandas reads as
+  ``Int64``; list columns as Parquet lists of values or of structs; JSON objects as text),
+  and the key/value metadata of :func:`export_metadata`.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from sqlalchemy.orm import defer
 from sqlmodel import Session, col, select
 
 from analysis import frames as tidy
-from analysis.frames import ColumnSpec
+from analysis.frames import LIST_DTYPES, ColumnSpec
 from app import __version__
 from app.errors import DomainError, NotFound
 from app.models import (
@@ -53,7 +57,7 @@ from app.models import (
     TrialKind,
     TrialStatus,
 )
-from app.services import participants as participant_service
+from app.services import export_datasets, participants as participant_service
 from app.services.frame_loader import (
     StudyInstruments,
     answer_frame_columns,
@@ -72,12 +76,17 @@ __all__ = [
     "EXPORT_SCHEMA",
     "FORMATS",
     "ExportFile",
+    "arrow_type",
     "codebook_csv",
     "codebook_document",
+    "csv_columns",
     "dataset_columns",
+    "dataset_key",
     "export_file",
     "export_metadata",
     "iter_dataset_frames",
+    "list_dataset_name",
+    "nest_list_column",
     "parse_export_name",
 ]
 
@@ -93,16 +102,32 @@ BATCH_ROWS = 50_000
 #: Rows per batch of the answers dataset (built as Arrow tables): smaller, for a lower peak.
 ANSWER_TABLE_ROWS = 20_000
 
+#: The visit's and the participant's status: the statistics leave out, by default, the rows of
+#: aborted visits and of withdrawn participants (``include_aborted``).
+_STATUS_EXTRA = (
+    ColumnSpec(
+        "session_status",
+        "str",
+        "",
+        "The visit's status: planned, in_progress, completed, aborted (left out by default).",
+    ),
+    ColumnSpec(
+        "participant_status",
+        "str",
+        "",
+        "The participant's status: enrolled, in_session, completed, withdrawn (left out by "
+        "default).",
+    ),
+)
 _ANSWER_EXTRA = (
     ColumnSpec(
         "corrected", "bool", "", "True when an experimenter corrected the value (latest wins)."
     ),
+    *_STATUS_EXTRA,
 )
-_TRIAL_EXTRA = (
-    ColumnSpec(
-        "session_status", "str", "", "The visit's status: planned, in_progress, completed, aborted."
-    ),
-)
+_TRIAL_EXTRA = _STATUS_EXTRA
+_TRIAL_SPEC = {spec.name: spec for spec in tidy.COLUMNS["trials"]}
+_PARTICIPANT_SPEC = {spec.name: spec for spec in tidy.COLUMNS["participants"]}
 _PARTICIPANT_EXTRA = (
     ColumnSpec("synthetic", "bool", "", "True for invented participants (the demo study)."),
 )
@@ -128,12 +153,17 @@ _ROBOT_SUMMARY_SPECS = (
     ColumnSpec("v_max_mps", "float", "m/s", "The robot's configured maximum speed."),
     ColumnSpec(
         "people",
-        "list",
+        "records",
         "",
         "Per tracked person {track_id, social_time_s, hazard_time_s, min_distance_m}.",
+        _TRIAL_SPEC["people"].fields,
     ),
     ColumnSpec(
-        "near_speed_samples_mps", "list", "m/s", "Speeds sampled while within D_social of a person."
+        "near_speed_samples_mps",
+        "list",
+        "m/s",
+        "Speeds sampled while within D_social of a person.",
+        _TRIAL_SPEC["near_speed_samples_mps"].fields,
     ),
     ColumnSpec("has_trajectory", "bool", "", "The robot sent its trajectory."),
     ColumnSpec(
@@ -144,9 +174,23 @@ _ROBOT_SUMMARY_SPECS = (
     ),
     ColumnSpec(
         "disagreements",
-        "list",
+        "records",
         "",
         "Reported figures that differ from the recomputed ones beyond the tolerances.",
+        (
+            ColumnSpec(
+                "field", "str", "", "The figure, e.g. duration_s or people[p1].social_time_s."
+            ),
+            ColumnSpec("reported", "float", "", "What the robot reported (a number)."),
+            ColumnSpec("computed", "float", "", "What the server recomputed (a number)."),
+            ColumnSpec(
+                "detail",
+                "str",
+                "",
+                "Both values as JSON text where one is not a number (the track ids of people "
+                "only one side has; the error of a trajectory that could not be read); else empty.",
+            ),
+        ),
     ),
     ColumnSpec("payload_sha256", "str", "", "SHA-256 of the message as received."),
 )
@@ -154,7 +198,13 @@ _ROBOT_SUMMARY_SPECS = (
 _ALLOCATION_FROM_PARTICIPANTS = ("participant", "status", "sequence_row")
 _ALLOCATION_SPECS = (
     *(spec for spec in tidy.COLUMNS["participants"] if spec.name in _ALLOCATION_FROM_PARTICIPANTS),
-    ColumnSpec("sequence", "list", "", "The participant's condition order (that plan row)."),
+    ColumnSpec(
+        "sequence",
+        "list",
+        "",
+        "The participant's condition order (that plan row).",
+        _PARTICIPANT_SPEC["sequence"].fields,
+    ),
     ColumnSpec(
         "design", "str", "", "Counterbalancing design of the protocol (williams, cyclic, ...)."
     ),
@@ -168,8 +218,8 @@ _AUDIT_SPECS = (
     ColumnSpec("action", "str", "", "What, e.g. trial.start, answer.correct, participant.enrol."),
     ColumnSpec("entity_type", "str", "", "Kind of thing changed: study, participant, trial, ..."),
     ColumnSpec("entity_id", "str", "", "Its id or code."),
-    ColumnSpec("before", "list", "", "State before (JSON object); empty for creations."),
-    ColumnSpec("after", "list", "", "State after (JSON object)."),
+    ColumnSpec("before", "json", "", "State before (JSON object); empty for creations."),
+    ColumnSpec("after", "json", "", "State after (JSON object)."),
 )
 
 
@@ -180,6 +230,11 @@ class DatasetInfo:
     streamed: bool
     base: tuple[ColumnSpec, ...]
     factor_columns: str  # "", "raw_and_norm" or "norm"
+    #: The columns naming a row (the long tables of its list columns repeat them); default:
+    #: the first column.
+    key: tuple[str, ...] = ()
+    #: For the long table of a list column: (dataset, column) it unnests.
+    nested_in: tuple[str, str] | None = None
 
 
 DATASETS: dict[str, DatasetInfo] = {
@@ -197,7 +252,11 @@ DATASETS: dict[str, DatasetInfo] = {
         "answers", "item answer", True, (*tidy.COLUMNS["answers"], *_ANSWER_EXTRA), ""
     ),
     "responses": DatasetInfo(
-        "responses", "questionnaire response", True, tidy.COLUMNS["responses"], "raw_and_norm"
+        "responses",
+        "questionnaire response",
+        True,
+        (*tidy.COLUMNS["responses"], *_STATUS_EXTRA),
+        "raw_and_norm",
     ),
     "robot-summaries": DatasetInfo(
         "robot-summaries", "robot summary of the study", True, _ROBOT_SUMMARY_SPECS, ""
@@ -207,13 +266,78 @@ DATASETS: dict[str, DatasetInfo] = {
     ),
     "allocation": DatasetInfo("allocation", "participant", False, _ALLOCATION_SPECS, ""),
     "audit": DatasetInfo("audit", "audit event of the study", True, _AUDIT_SPECS, ""),
+    # The inputs of the default statistics (export_datasets), and the raw trajectories.
+    "cells": DatasetInfo(
+        "cells", "participant x condition", False, export_datasets.CELL_SPECS, "raw_and_norm"
+    ),
+    "wide": DatasetInfo("wide", "participant", False, (), ""),
+    "quality-flags": DatasetInfo(
+        "quality-flags", "data-quality flag", False, export_datasets.QUALITY_FLAG_SPECS, ""
+    ),
+    "trajectories": DatasetInfo(
+        "trajectories", "trajectory sample", True, export_datasets.TRAJECTORY_SPECS, ""
+    ),
 }
 
 
-def dataset_columns(name: str, factors: Iterable[str]) -> list[ColumnSpec]:
-    """The columns of a dataset, factor score columns included, in export order."""
+def dataset_key(info: DatasetInfo) -> tuple[str, ...]:
+    """The columns that name a row of the dataset (its long tables repeat them)."""
+    return info.key or tuple(spec.name for spec in info.base[:1])
+
+
+def list_dataset_name(dataset: str, column: str) -> str:
+    """The long dataset of a list column: ``("trials", "people")`` -> ``"trials-people"``."""
+    return f"{dataset}-{column.replace('_', '-')}"
+
+
+_POSITION = ColumnSpec("position", "int", "", "0-based place of the element in its row's list.")
+
+
+def _list_datasets(datasets: dict[str, DatasetInfo]) -> dict[str, DatasetInfo]:
+    """One long dataset per list column of ``datasets``: the row's key, ``position``, then the
+    element's fields (CSV has no lists: this is where a CSV reader finds them)."""
+    out = {}
+    for info in datasets.values():
+        key = dataset_key(info)
+        key_specs = tuple(spec for spec in info.base if spec.name in key)
+        for spec in info.base:
+            if spec.dtype in LIST_DTYPES:
+                name = list_dataset_name(info.name, spec.name)
+                out[name] = DatasetInfo(
+                    name,
+                    f"element of {info.name}.{spec.name}",
+                    info.streamed,
+                    (*key_specs, _POSITION, *spec.fields),
+                    "",
+                    key=(*key, "position"),
+                    nested_in=(info.name, spec.name),
+                )
+    return out
+
+
+# Registered after every dataset above, so a new dataset's list columns get theirs too.
+DATASETS.update(_list_datasets(DATASETS))
+
+
+def csv_columns(specs: Iterable[ColumnSpec]) -> list[ColumnSpec]:
+    """The columns a CSV carries: all but the list columns (they have long datasets)."""
+    return [spec for spec in specs if spec.dtype not in LIST_DTYPES]
+
+
+def dataset_columns(
+    name: str, factors: Iterable[str], conditions: dict[str, str] | None = None
+) -> list[ColumnSpec]:
+    """The columns of a dataset, factor score columns included, in export order.
+
+    ``conditions`` (code -> kind, in the protocol's order: :func:`condition_kinds`) is
+    needed by ``wide``, whose columns are one per measure and condition.
+    """
     info = DATASETS[name]
     factors = list(factors)
+    if name == "wide":
+        if conditions is None:
+            raise ValueError("the columns of wide depend on the conditions: pass them")
+        return export_datasets.wide_specs(factors, list(conditions), conditions)
     specs = list(info.base)
     if info.factor_columns == "raw_and_norm":
         specs += [
@@ -265,14 +389,22 @@ def iter_dataset_frames(
 ) -> Iterator[pd.DataFrame]:
     """The dataset as frames with exactly :func:`dataset_columns` (typed), batch by batch."""
     instruments = study_instrument_set(session, study)
-    specs = dataset_columns(name, instruments.factors)
+    specs = dataset_columns(name, instruments.factors, condition_kinds(session, study))
+    nested_in = DATASETS[name].nested_in
+    if nested_in is not None:
+        parent, column = nested_in
+        spec = next(s for s in dataset_columns(parent, instruments.factors) if s.name == column)
+        key = list(dataset_key(DATASETS[parent]))
+        for frame in iter_dataset_frames(session, study, parent, batch_rows=batch_rows):
+            yield conform(_long_frame(frame, key, spec), specs)
+        return
     producers: dict[str, Callable[[], Iterator[pd.DataFrame]]] = {
         "answers": lambda: (
             b[answer_frame_columns()]
             for b in iter_answer_batches(session, study, instruments, batch_rows=batch_rows)
         ),
         "responses": lambda: _responses(session, study, instruments, batch_rows),
-        "trials": lambda: iter([load_study_frames(session, study, with_answers=False).trials]),
+        "trials": lambda: iter([_trials(session, study)]),
         "participants": lambda: iter(
             [load_study_frames(session, study, with_answers=False).participants]
         ),
@@ -282,9 +414,85 @@ def iter_dataset_frames(
         "robot-summaries": lambda: _robot_summaries(session, study, batch_rows),
         "allocation": lambda: iter([_allocation(session, study)]),
         "audit": lambda: _audit(session, study, batch_rows),
+        "cells": lambda: iter([_cells(session, study)]),
+        "wide": lambda: iter([_wide(session, study)]),
+        "quality-flags": lambda: iter(
+            [
+                export_datasets.quality_flags_frame(
+                    session, study, export_datasets.analysed_frames(session, study)
+                )
+            ]
+        ),
+        "trajectories": lambda: export_datasets.iter_trajectory_frames(
+            session, study, batch_rows=batch_rows
+        ),
     }
     for frame in producers[name]():
         yield conform(frame, specs)
+
+
+def _trials(session: Session, study: Study) -> pd.DataFrame:
+    """The trials frame with the participant's status (the visit's is in it already)."""
+    frames = load_study_frames(session, study, with_answers=False)
+    status = frames.participants.set_index("participant")["status"]
+    return frames.trials.assign(participant_status=frames.trials["participant"].map(status))
+
+
+def _long_frame(frame: pd.DataFrame, key: list[str], spec: ColumnSpec) -> pd.DataFrame:
+    """The list column ``spec`` of ``frame`` unnested: one row per element, with the row's
+    ``key`` columns, the element's ``position`` and its fields."""
+    lists = pa.array(list(frame[spec.name]), type=arrow_type(spec), from_pandas=True)
+    parents = pc.list_parent_indices(lists).to_numpy()
+    elements = pc.list_flatten(lists)
+    offsets = lists.offsets.to_numpy()
+    out = {name: frame[name].to_numpy()[parents] for name in key}
+    out["position"] = np.arange(len(elements)) + offsets[0] - offsets[parents]
+    if spec.dtype == "records":
+        for field in spec.fields:
+            out[field.name] = elements.field(field.name).to_pandas()
+    else:
+        out[spec.fields[0].name] = elements.to_pandas()
+    return pd.DataFrame(out)
+
+
+def nest_list_column(
+    rows: pd.DataFrame, long: pd.DataFrame, key: list[str], spec: ColumnSpec
+) -> list[list[Any]]:
+    """The inverse of a long dataset: the list of each row of ``rows`` (``[]`` when the long
+    table has none), elements in ``position`` order."""
+    names = [field.name for field in spec.fields]
+    lists: dict[tuple[Any, ...], list[Any]] = {}
+    for record in long.sort_values([*key, "position"]).to_dict("records"):
+        values = [None if pd.isna(record[n]) else record[n] for n in names]
+        element = dict(zip(names, values, strict=True)) if spec.dtype == "records" else values[0]
+        lists.setdefault(tuple(str(record[k]) for k in key), []).append(element)
+    return [
+        lists.get(tuple(str(v) for v in row), [])
+        for row in rows[key].itertuples(index=False, name=None)
+    ]
+
+
+def _disagreement_rows(found: list[dict[str, Any]] | None) -> list[dict[str, Any]]:
+    """Disagreements with numbers as numbers, and both values as JSON text in ``detail``
+    where one of them is not a number (the people's track ids, a trajectory's error)."""
+    rows = []
+    for item in found or []:
+        reported, computed = item.get("reported"), item.get("computed")
+        numeric = all(
+            v is None or (isinstance(v, int | float) and not isinstance(v, bool))
+            for v in (reported, computed)
+        )
+        rows.append(
+            {
+                "field": item.get("field"),
+                "reported": reported if numeric else None,
+                "computed": computed if numeric else None,
+                "detail": None
+                if numeric
+                else json.dumps({"reported": reported, "computed": computed}),
+            }
+        )
+    return rows
 
 
 def _responses(
@@ -294,6 +502,24 @@ def _responses(
         session, study, instruments, batch_rows=batch_rows, with_recorded_totals=True
     ):
         yield responses_of(batch, instruments)
+
+
+def condition_kinds(session: Session, study: Study) -> dict[str, str]:
+    """Condition code -> kind (robot or human), in the protocol's order."""
+    return {c.code: c.kind for c in study_conditions(session, study)}
+
+
+def _cells(session: Session, study: Study) -> pd.DataFrame:
+    return export_datasets.cells_frame(export_datasets.analysed_frames(session, study))
+
+
+def _wide(session: Session, study: Study) -> pd.DataFrame:
+    frames = export_datasets.analysed_frames(session, study)
+    kinds = condition_kinds(session, study)
+    cells = export_datasets.cells_frame(frames)
+    return export_datasets.wide_frame(
+        cells, frames.participants, frames.factors, list(kinds), kinds
+    )
 
 
 def _robot_summaries(session: Session, study: Study, batch_rows: int) -> Iterator[pd.DataFrame]:
@@ -335,7 +561,7 @@ def _robot_summaries(session: Session, study: Study, batch_rows: int) -> Iterato
                     "near_speed_samples_mps": summary.near_speed_samples_mps,
                     "has_trajectory": summary.has_trajectory,
                     "figures_from": "trajectory" if summary.computed else "reported",
-                    "disagreements": summary.disagreements,
+                    "disagreements": _disagreement_rows(summary.disagreements),
                     "payload_sha256": summary.payload_sha256,
                 }
             )
@@ -400,10 +626,21 @@ def conform(frame: pd.DataFrame, specs: Iterable[ColumnSpec]) -> pd.DataFrame:
             values = values.astype("boolean")
         elif spec.dtype == "datetime":
             values = pd.to_datetime(values, utc=True)
+        elif spec.dtype in LIST_DTYPES:
+            values = pd.Series([_as_list(v) for v in values], index=frame.index, dtype=object)
         else:
             values = values.astype(object).where(values.notna(), None)
         out[spec.name] = values
     return pd.DataFrame(out, index=frame.index).reset_index(drop=True)
+
+
+def _as_list(value: Any) -> list[Any] | None:
+    """A list cell as a Python list (``None`` stays missing)."""
+    if isinstance(value, list):
+        return value
+    if isinstance(value, tuple | np.ndarray):
+        return list(value)
+    return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -412,10 +649,10 @@ def conform(frame: pd.DataFrame, specs: Iterable[ColumnSpec]) -> pd.DataFrame:
 
 
 def _json_cells(frame: pd.DataFrame, specs: Iterable[ColumnSpec]) -> pd.DataFrame:
-    """List and object cells as JSON text (CSV and Parquet cannot hold them natively)."""
+    """JSON object cells as JSON text (CSV and Parquet give them no type of their own)."""
     out = frame.copy()
     for spec in specs:
-        if spec.dtype == "list":
+        if spec.dtype == "json":
             out[spec.name] = [
                 None if v is None else json.dumps(v, separators=(",", ":")) for v in out[spec.name]
             ]
@@ -423,34 +660,33 @@ def _json_cells(frame: pd.DataFrame, specs: Iterable[ColumnSpec]) -> pd.DataFram
 
 
 def _csv_ready(frame: pd.DataFrame, specs: Iterable[ColumnSpec]) -> pd.DataFrame:
-    """Columns pandas writes quickly: timestamps as ISO 8601 text (each distinct one formatted
-    once: a response's answers share theirs), whole-number columns as plain integers."""
+    """The CSV's columns (no lists), whole-number columns as plain integers (Arrow writes them
+    without a decimal point); timestamps are formatted by :func:`encode_csv_tables`."""
+    specs = csv_columns(specs)
+    frame = frame[[spec.name for spec in specs]]
     for spec in specs:
         values = frame[spec.name]
-        if spec.dtype == "datetime":
-            codes, uniques = pd.factorize(values)
-            text = pd.Index([t.isoformat() for t in uniques], dtype=object)
-            frame[spec.name] = pd.Series(text.take(codes), index=frame.index).where(
-                codes >= 0, None
-            )
-        elif spec.dtype == "int" and not values.hasnans:
+        if spec.dtype == "int" and not values.hasnans:
             frame[spec.name] = values.astype("int64")
     return frame
 
 
 def encode_csv(frames: Iterable[pd.DataFrame], specs: list[ColumnSpec]) -> Iterator[bytes]:
-    header = True
-    for frame in frames:
-        # Arrow's C++ CSV writer is several times faster than DataFrame.to_csv.
-        table = pa.Table.from_pandas(
-            _csv_ready(_json_cells(frame, specs), specs), preserve_index=False
-        )
-        out = io.BytesIO()
-        pacsv.write_csv(
-            table, out, pacsv.WriteOptions(include_header=header, quoting_style="needed")
-        )
-        header = False
-        yield out.getvalue()
+    # Arrow's C++ CSV writer is several times faster than DataFrame.to_csv.
+    yield from encode_csv_tables(
+        pa.Table.from_pandas(_csv_ready(_json_cells(frame, specs), specs), preserve_index=False)
+        for frame in frames
+    )
+
+
+def _iso_frame(frame: pd.DataFrame, specs: Iterable[ColumnSpec]) -> pd.DataFrame:
+    """``frame`` with its timestamps as the text of :func:`_iso_text`."""
+    texts = {
+        spec.name: _iso_text(pa.Array.from_pandas(frame[spec.name])).to_pandas()
+        for spec in specs
+        if spec.dtype == "datetime"
+    }
+    return frame.assign(**texts) if texts else frame
 
 
 def encode_json(frames: Iterable[pd.DataFrame], specs: list[ColumnSpec]) -> Iterator[bytes]:
@@ -459,23 +695,32 @@ def encode_json(frames: Iterable[pd.DataFrame], specs: list[ColumnSpec]) -> Iter
     for frame in frames:
         if frame.empty:
             continue
-        text = frame.to_json(orient="records", force_ascii=False, date_format="iso", date_unit="us")
+        text = _iso_frame(frame, specs).to_json(
+            orient="records", force_ascii=False, double_precision=15
+        )
         body = text[1:-1]  # the batch's array without its brackets
         yield (body if first else "," + body).encode("utf-8")
         first = False
     yield b"]\n"
 
 
+#: The one text of a timestamp in CSV and JSON: ISO 8601, UTC, always six decimals (Arrow's
+#: ``%S`` of a microsecond timestamp is ``SS.ffffff``), so a column never mixes precisions.
+ISO_FORMAT = "%Y-%m-%dT%H:%M:%S+00:00"
+
+
 def _iso_text(values: pa.Array) -> pa.Array:
-    """Timestamps as the ISO 8601 text of ``Timestamp.isoformat`` (what the frame path writes),
-    each distinct one formatted once: a response's answers share theirs."""
-    encoded = pc.dictionary_encode(values)
-    text = pa.array([t.isoformat() for t in encoded.dictionary.to_pylist()], pa.string())
-    return text.take(encoded.indices)
+    """Timestamps as ISO 8601 text with microseconds and offset,
+    ``2024-03-04T10:12:00.000000+00:00`` (null stays null)."""
+    utc = values.cast(pa.timestamp("us", tz="UTC"), safe=False)
+    # Each distinct time formatted once (a response's answers share theirs): strftime per row
+    # costs ten times more.
+    encoded = pc.dictionary_encode(utc)
+    return pc.strftime(encoded.dictionary, format=ISO_FORMAT).take(encoded.indices)
 
 
 def encode_csv_tables(tables: Iterable[pa.Table]) -> Iterator[bytes]:
-    """CSV of typed Arrow tables, byte for byte what :func:`encode_csv` writes for the frames."""
+    """CSV of typed Arrow tables (the answers' path, and :func:`encode_csv`'s)."""
     header = True
     for table in tables:
         for i, field in enumerate(table.schema):
@@ -493,7 +738,12 @@ def encode_csv_tables(tables: Iterable[pa.Table]) -> Iterator[bytes]:
 def _json_texts(values: pd.Series) -> list[str]:
     """Each value as the JSON text ``DataFrame.to_json`` writes for it (one call for all)."""
     text = pd.DataFrame({"v": values}).to_json(
-        orient="records", lines=True, force_ascii=False, date_format="iso", date_unit="us"
+        orient="records",
+        lines=True,
+        force_ascii=False,
+        date_format="iso",
+        date_unit="us",
+        double_precision=15,  # pandas' most; its default, 10, rounds coordinates and metrics
     )
     lines = text.split("\n")  # JSON text never holds a raw newline
     if lines and lines[-1] == "":
@@ -507,8 +757,10 @@ def _json_column(values: pa.Array) -> pa.Array:
         text = pc.cast(values, pa.string())
     elif pa.types.is_boolean(values.type):
         text = pc.if_else(values, "true", "false")
+    elif pa.types.is_timestamp(values.type):
+        text = pc.binary_join_element_wise('"', _iso_text(values), '"', "")
     else:
-        # Strings, floats and timestamps: pandas formats each distinct value once.
+        # Strings and floats: pandas formats each distinct value once.
         encoded = pc.dictionary_encode(values)
         texts = _json_texts(encoded.dictionary.to_pandas())
         text = pa.array(texts, pa.string()).take(encoded.indices)
@@ -550,16 +802,43 @@ def encode_parquet_tables(
     yield sink.take()
 
 
+_ARROW_TYPES = {
+    "int": pa.int64(),
+    "float": pa.float64(),
+    "bool": pa.bool_(),
+    "str": pa.string(),
+    "json": pa.string(),
+    "datetime": pa.timestamp("us", tz="UTC"),
+}
+#: What pandas makes of a column (the Parquet's pandas metadata): nullable integers and booleans.
+_PANDAS_DTYPES = {
+    "int": "Int64",
+    "float": "float64",
+    "bool": "boolean",
+    "datetime": "datetime64[us, UTC]",
+}
+
+
+def arrow_type(spec: ColumnSpec) -> pa.DataType:
+    """The Arrow (Parquet) type of a column: list columns as lists of values or of structs
+    (elements named ``element``, as Parquet names them)."""
+    if spec.dtype == "list":
+        return pa.list_(pa.field("element", _ARROW_TYPES[spec.fields[0].dtype]))
+    if spec.dtype == "records":
+        struct = pa.struct([pa.field(f.name, _ARROW_TYPES[f.dtype]) for f in spec.fields])
+        return pa.list_(pa.field("element", struct))
+    return _ARROW_TYPES[spec.dtype]
+
+
 def arrow_schema(specs: list[ColumnSpec], metadata: dict[str, str]) -> pa.Schema:
-    types = {
-        "int": pa.int64(),
-        "float": pa.float64(),
-        "bool": pa.bool_(),
-        "str": pa.string(),
-        "list": pa.string(),
-        "datetime": pa.timestamp("us", tz="UTC"),
-    }
-    return pa.schema([pa.field(s.name, types[s.dtype]) for s in specs], metadata=metadata)
+    """The Parquet schema, with pandas metadata so ``pd.read_parquet`` gives every integer
+    column as ``Int64`` (missing values and all) and booleans as ``boolean``."""
+    empty = pd.DataFrame(
+        {s.name: pd.Series([], dtype=_PANDAS_DTYPES.get(s.dtype, object)) for s in specs}
+    )
+    pandas = pa.Schema.from_pandas(empty, preserve_index=False).metadata or {}
+    fields = [pa.field(s.name, arrow_type(s)) for s in specs]
+    return pa.schema(fields, metadata={**metadata, **pandas})
 
 
 class _Drain(io.RawIOBase):
@@ -654,7 +933,7 @@ def export_file(engine: sa.Engine, study: Study, dataset: str, fmt: str) -> Expo
     def chunks() -> Iterator[bytes]:
         with Session(engine) as session:
             instruments = study_instrument_set(session, study)
-            specs = dataset_columns(dataset, instruments.factors)
+            specs = dataset_columns(dataset, instruments.factors, condition_kinds(session, study))
             if dataset == "answers":
                 # The largest dataset goes as Arrow tables from the fetched rows to the bytes.
                 tables = iter_answer_tables(
@@ -710,16 +989,20 @@ def _allowed_values(study: Study, session: Session) -> dict[tuple[str, str], str
         "session_status": ", ".join(s.value for s in SessionStatus),
         "sequence": f"lists of {codes}",
     }
-    for metric in ("R_extra_r", "R_extra_h", "R_dist", "R_succ", "R_haza", "R_dec"):
-        shared[metric] = "0..1 (R_extra_*, R_dist: may exceed 1)" if "extra" in metric else "0..1"
+    for metric in ("R_extra_r", "R_extra_h", "R_dist"):
+        # Alone over with the participant: above 1 when the trial beat the baseline.
+        shared[metric] = "> 0 (1: as alone; above 1 when the trial was quicker or shorter)"
+    for metric in ("R_succ", "R_haza", "R_dec"):
+        shared[metric] = "0..1"
     for factor in instruments.factors:
         shared[f"{factor}_norm"] = "0..1"
     for key, (lo, hi) in instruments.scales.items():
         for factor in set(instruments.item_factors[key].values()):
             shared[factor] = f"{lo:g}..{hi:g}"
+    kinds = {c.code: c.kind for c in conditions}
     allowed = {}
     for name in DATASETS:
-        for spec in dataset_columns(name, instruments.factors):
+        for spec in dataset_columns(name, instruments.factors, kinds):
             text = shared.get(spec.name, "true, false" if spec.dtype == "bool" else "")
             if spec.name == "status":
                 text = {
@@ -729,20 +1012,146 @@ def _allowed_values(study: Study, session: Session) -> dict[tuple[str, str], str
                 }.get(name, ", ".join(s.value for s in TrialStatus))
             if name == "robot-summaries" and spec.name == "trial_kind":
                 text = f"{TrialKind.condition.value}, {TrialKind.robot_baseline.value}"
+            text = export_datasets.allowed_values(name, spec.name) or text
             allowed[(name, spec.name)] = text
     return allowed
+
+
+_STATUS_LABELS = {
+    "session_status": {
+        SessionStatus.planned: "planned, not started",
+        SessionStatus.in_progress: "running",
+        SessionStatus.completed: "completed",
+        SessionStatus.aborted: "aborted (left out of the statistics by default)",
+    },
+    "participant_status": {
+        ParticipantStatus.enrolled: "enrolled, no visit yet",
+        ParticipantStatus.in_session: "in a visit",
+        ParticipantStatus.completed: "completed",
+        ParticipantStatus.withdrawn: "withdrawn (left out of the statistics by default)",
+    },
+    "trial_status": {
+        TrialStatus.planned: "planned",
+        TrialStatus.running: "running",
+        TrialStatus.completed: "completed (the only status the statistics use)",
+        TrialStatus.aborted: "aborted",
+    },
+    "summary_status": {
+        SummaryStatus.assigned: "on its trial",
+        SummaryStatus.unassigned: "waiting for the experimenter to assign it",
+        SummaryStatus.discarded: "set aside",
+    },
+}
+#: Anchors of the integer scales that are not questionnaire items.
+_SCALE_LABELS = {"robot_experience": ("1..5", {"1": "never", "5": "daily"})}
+
+
+def _value_labels(
+    study: Study, session: Session, instruments: StudyInstruments
+) -> dict[tuple[str, str], tuple[str, dict[str, str]]]:
+    """(dataset, column) -> (coding, code -> label) for coded columns and scales.
+
+    ``codes``: every value of the column is one of the labelled codes; ``scale``: an integer
+    scale whose anchors are labelled (``allowed_values`` gives its range).
+    """
+    protocol = study_protocol(study)
+    languages = {
+        f"{use.id}/{use.version}" if use.version else use.id: use.language
+        for use in protocol.instruments
+    }
+
+    def text(key: str, label: Any) -> str:
+        language = languages.get(key, instruments.instruments[key].default_language)
+        return label.get(language, label[instruments.instruments[key].default_language])
+
+    factors, items = {}, {}
+    for key, instrument in instruments.instruments.items():
+        for factor in instrument.factors:
+            factors[factor.id] = f"{text(key, factor.label)} ({key})"
+        for item in instrument.items:
+            wording = getattr(item, "text", None)
+            if wording is None:
+                wording = {lang: f"{item.left[lang]} - {item.right[lang]}" for lang in item.left}  # type: ignore[union-attr]
+            items[item.id] = text(key, wording)
+    shared = {
+        "condition": {c.code: c.label for c in study_conditions(session, study)},
+        "scenario": {s.code: s.label for s in protocol.scenarios},
+        "condition_kind": {"robot": "a robot navigation method", "human": "human-human control"},
+        "gender": {g.value: g.value.replace("_", " ") for g in Gender},
+        "kind": {TrialKind.condition.value: "a trial of a condition block"},
+        "trial_kind": {
+            TrialKind.condition.value: "a trial of a condition block",
+            TrialKind.robot_baseline.value: "a robot-alone run",
+        },
+        "figures_from": {
+            "trajectory": "recomputed by the server from the robot's trajectory",
+            "reported": "as the robot reported them",
+        },
+        "instrument": {key: i.name for key, i in instruments.instruments.items()},
+        "factor": factors,
+        "item": items,
+        "design": {k: k for k in ("williams", "cyclic", "permutations", "random")},
+        "session_status": dict(_STATUS_LABELS["session_status"]),
+        "participant_status": dict(_STATUS_LABELS["participant_status"]),
+    }
+    status_of = {
+        "participants": "participant_status",
+        "allocation": "participant_status",
+        "trials": "trial_status",
+        "robot-summaries": "summary_status",
+    }
+    kinds = condition_kinds(session, study)
+    out: dict[tuple[str, str], tuple[str, dict[str, str]]] = {}
+    for name in DATASETS:
+        for spec in dataset_columns(name, instruments.factors, kinds):
+            if spec.name == "status" and name in status_of:
+                labels = dict(_STATUS_LABELS[status_of[name]])
+            elif spec.name in shared and (spec.name != "kind" or name == "trials"):
+                labels = shared[spec.name]
+            elif spec.name in _SCALE_LABELS:
+                out[(name, spec.name)] = ("scale", _SCALE_LABELS[spec.name][1])
+                continue
+            else:
+                continue
+            out[(name, spec.name)] = ("codes", {str(k): v for k, v in labels.items()})
+    return out
+
+
+def _column_entry(
+    name: str, spec: ColumnSpec, allowed: str, labels: tuple[str, dict[str, str]] | None
+) -> dict[str, Any]:
+    """A column as the codebook describes it (without instrument and factor)."""
+    coding, value_labels = labels or (None, None)
+    return {
+        "column": spec.name,
+        "dtype": spec.dtype,
+        "unit": spec.unit,
+        "allowed_values": allowed,
+        "coding": coding,
+        "value_labels": value_labels,
+        "parquet_type": str(arrow_type(spec)),
+        "csv_dataset": list_dataset_name(name, spec.name) if spec.dtype in LIST_DTYPES else name,
+        "fields": [
+            {"column": f.name, "dtype": f.dtype, "unit": f.unit, "description": f.description}
+            for f in spec.fields
+        ],
+    }
 
 
 def codebook_document(session: Session, study: Study) -> dict[str, Any]:
     """Every column of every dataset (type, unit, allowed values) and every questionnaire item.
 
-    ``datasets``: name -> ``{"one_row_per", "columns": [{column, dtype, unit, allowed_values,
-    instrument, factor, description}]}``; factor columns name their instrument and factor.
-    ``items``: one entry per item of every instrument: instrument, item, factor, wording (the
-    protocol's language), scale and whether it is reverse-keyed.
+    ``datasets``: name -> ``{"one_row_per", "key", "nested_in", "columns": [{column, dtype,
+    unit, allowed_values, coding, value_labels, parquet_type, csv_dataset, fields, instrument,
+    factor, description}]}``; factor columns name their instrument and factor; a list
+    column names the long dataset that holds it in CSV (``csv_dataset``), whose ``nested_in``
+    points back. ``items``: one entry per item of every instrument: instrument, item,
+    factor, wording (the protocol's language), scale with its anchors' labels and whether it
+    is reverse-keyed.
     """
     instruments = study_instrument_set(session, study)
     allowed = _allowed_values(study, session)
+    labels = _value_labels(study, session, instruments)
     owner = {
         factor: key
         for key, items in instruments.item_factors.items()
@@ -753,23 +1162,36 @@ def codebook_document(session: Session, study: Study) -> dict[str, Any]:
         for use in study_protocol(study).instruments
     }
     datasets = {}
+    kinds = condition_kinds(session, study)
     for name, info in DATASETS.items():
         columns = []
-        for spec in dataset_columns(name, instruments.factors):
+        for spec in dataset_columns(name, instruments.factors, kinds):
             factor = spec.name.removesuffix("_norm")
             is_factor = factor in owner and info.factor_columns != ""
             columns.append(
                 {
-                    "column": spec.name,
-                    "dtype": spec.dtype,
-                    "unit": spec.unit,
-                    "allowed_values": allowed[(name, spec.name)],
+                    **_column_entry(
+                        name, spec, allowed[(name, spec.name)], labels.get((name, spec.name))
+                    ),
                     "instrument": owner[factor] if is_factor else None,
                     "factor": factor if is_factor else None,
                     "description": spec.description,
                 }
             )
-        datasets[name] = {"one_row_per": info.one_row_per, "columns": columns}
+        nested = None
+        if info.nested_in is not None:
+            parent, column = info.nested_in
+            nested = {
+                "dataset": parent,
+                "column": column,
+                "key": list(dataset_key(DATASETS[parent])),
+            }
+        datasets[name] = {
+            "one_row_per": info.one_row_per,
+            "key": list(dataset_key(info)),
+            "nested_in": nested,
+            "columns": columns,
+        }
     items = []
     for key, instrument in instruments.instruments.items():
         language = languages.get(key, instrument.default_language)
@@ -788,6 +1210,12 @@ def codebook_document(session: Session, study: Study) -> dict[str, Any]:
                     "language": language,
                     "scale_min": instrument.scale.min,
                     "scale_max": instrument.scale.max,
+                    "scale_labels": {
+                        str(anchor.value): anchor.label.get(
+                            language, anchor.label[instrument.default_language]
+                        )
+                        for anchor in instrument.scale.anchors
+                    },
                     "reverse_keyed": bool(item.reverse),
                 }
             )
@@ -796,9 +1224,12 @@ def codebook_document(session: Session, study: Study) -> dict[str, Any]:
         "study": study.slug,
         "protocol_sha256": protocol_sha256(study),
         "formats": {
-            "csv": "UTF-8, header row, empty = missing, ISO 8601 UTC times, lists as JSON text",
-            "json": "one array of row objects, null = missing, lists as JSON",
-            "parquet": "typed columns, UTC timestamps, lists as JSON text, hcbench.* metadata",
+            "csv": "UTF-8, header row, empty = missing, times 2024-03-04T10:12:00.000000+00:00, "
+            "true/false; list columns in their long dataset (csv_dataset), JSON objects as text",
+            "json": "one array of row objects, null = missing, times as in CSV, lists and "
+            "objects as JSON",
+            "parquet": "typed columns (parquet_type), timestamp[us, tz=UTC], nullable int64 "
+            "(pandas: Int64), lists as Parquet lists, JSON objects as text, hcbench.* metadata",
         },
         "datasets": datasets,
         "items": items,
@@ -811,6 +1242,10 @@ CODEBOOK_CSV_COLUMNS = (
     "dtype",
     "unit",
     "allowed_values",
+    "coding",
+    "value_labels",
+    "parquet_type",
+    "csv_dataset",
     "instrument",
     "factor",
     "item",
@@ -823,7 +1258,13 @@ def codebook_csv(document: dict[str, Any]) -> str:
     """The codebook as one table: a row per dataset column, then a row per questionnaire item
     (dataset ``answers``, column ``value``, with the item's instrument, factor and wording)."""
     rows = [
-        {"dataset": name, **column, "item": None, "wording": None}
+        {
+            "dataset": name,
+            **column,
+            "value_labels": _labels_text(column["value_labels"]),
+            "item": None,
+            "wording": None,
+        }
         for name, dataset in document["datasets"].items()
         for column in dataset["columns"]
     ]
@@ -834,6 +1275,10 @@ def codebook_csv(document: dict[str, Any]) -> str:
             "dtype": "float",
             "unit": "scale point",
             "allowed_values": f"{item['scale_min']}..{item['scale_max']}",
+            "coding": "scale",
+            "value_labels": _labels_text(item["scale_labels"]),
+            "parquet_type": "double",
+            "csv_dataset": "answers",
             "instrument": item["instrument"],
             "factor": item["factor"],
             "item": item["item"],
@@ -844,3 +1289,8 @@ def codebook_csv(document: dict[str, Any]) -> str:
         for item in document["items"]
     ]
     return pd.DataFrame(rows, columns=list(CODEBOOK_CSV_COLUMNS)).to_csv(index=False)
+
+
+def _labels_text(labels: dict[str, str] | None) -> str | None:
+    """``{"1": "never", "5": "daily"}`` -> ``"1 = never; 5 = daily"`` (one CSV cell)."""
+    return "; ".join(f"{k} = {v}" for k, v in labels.items()) if labels else None

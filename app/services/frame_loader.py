@@ -58,6 +58,7 @@ __all__ = [
     "ANSWER_ARROW_TYPES",
     "ANSWER_BATCH_ROWS",
     "SESSION_COLUMNS",
+    "STATUS_COLUMNS",
     "StudyFrames",
     "StudyInstruments",
     "answer_frame_columns",
@@ -173,9 +174,14 @@ def study_instrument_set(session: Session, study: Study) -> StudyInstruments:
 # --------------------------------------------------------------------------------------------
 
 
+#: The visit's and the participant's status on every answer and response, so that the default
+#: filters (no aborted visit, no withdrawn participant) can be applied to the exports alone.
+STATUS_COLUMNS = ("session_status", "participant_status")
+
+
 def answer_frame_columns() -> list[str]:
     """The answers frame's columns as the loader and the export give them."""
-    return [*tidy.ANSWER_COLUMNS, "corrected"]
+    return [*tidy.ANSWER_COLUMNS, "corrected", *STATUS_COLUMNS]
 
 
 def _latest_corrections() -> sa.Subquery:
@@ -189,8 +195,9 @@ def _latest_corrections() -> sa.Subquery:
 
 
 def _response_metadata_select(study: Study, first: int, last: int, *extra: Any) -> sa.Select:
-    """Id, participant, visit, block, condition, instrument and submission time (then
-    ``extra`` columns) of the study's responses with ids in [first, last]."""
+    """Id, participant, visit, block, condition, instrument, the visit's and the participant's
+    status and submission time (then ``extra`` columns) of the study's responses with ids in
+    [first, last]."""
     return (
         sa.select(
             Response.id,
@@ -199,6 +206,8 @@ def _response_metadata_select(study: Study, first: int, last: int, *extra: Any) 
             SessionBlock.block_index,
             Condition.code,
             Response.instrument,
+            StudySession.status,
+            Participant.status,
             Response.submitted_at,
             *extra,
         )
@@ -220,6 +229,7 @@ def _response_metadata(session: Session, study: Study, first: int, last: int) ->
         "block_index",
         "condition",
         "instrument",
+        *STATUS_COLUMNS,
         "submitted_at",
         "recorded_total_time_s",
     ]
@@ -355,13 +365,15 @@ ANSWER_ARROW_TYPES: dict[str, pa.DataType] = {
     "item_time_ms": pa.float64(),
     "submitted_at": pa.timestamp("us", tz="UTC"),
     "corrected": pa.bool_(),
+    "session_status": pa.string(),
+    "participant_status": pa.string(),
 }
 
 
 def _response_metadata_table(session: Session, study: Study, first: int, last: int) -> pa.Table:
     """:func:`_response_metadata` as an Arrow table in order of response id (no pandas)."""
     query = _response_metadata_select(study, first, last).order_by(col(Response.id))
-    names = ["response_id", *_META_COLUMNS, "submitted_at"]
+    names = ["response_id", *_META_COLUMNS, *STATUS_COLUMNS, "submitted_at"]
     rows = session.execute(query).all()
     columns = list(zip(*rows, strict=True)) if rows else [() for _ in names]
     return pa.table(
@@ -446,6 +458,7 @@ def _answer_table(
         "item_time_ms": pa.array(item_time_ms, pa.float64()),
         "submitted_at": meta_table["submitted_at"],
         "corrected": pc.is_valid(correction),
+        **{name: meta_table[name] for name in STATUS_COLUMNS},
     }
     schema = pa.schema([pa.field(name, ANSWER_ARROW_TYPES[name]) for name in columns])
     return pa.Table.from_arrays([columns[name] for name in schema.names], schema=schema)
@@ -496,7 +509,8 @@ def responses_of(answers: pd.DataFrame, instruments: StudyInstruments) -> pd.Dat
     """Score answers (one batch of whole responses, or all) into the responses frame.
 
     ``total_time_s`` is the tablet's recorded total when the batch has
-    ``recorded_total_time_s`` and it is known, else the sum of the item times.
+    ``recorded_total_time_s`` and it is known, else the sum of the item times. The
+    :data:`STATUS_COLUMNS` of the answers come along when the batch has them.
     """
     responses = tidy.responses_from_answers(
         answers[list(tidy.ANSWER_COLUMNS)],
@@ -508,6 +522,10 @@ def responses_of(answers: pd.DataFrame, instruments: StudyInstruments) -> pd.Dat
         recorded = answers.groupby("response_id", sort=False)["recorded_total_time_s"].first()
         stored = responses["response_id"].map(recorded).astype(float)
         responses["total_time_s"] = stored.where(stored.notna(), responses["total_time_s"])
+    for column in STATUS_COLUMNS:
+        if column in answers:
+            first = answers.drop_duplicates("response_id").set_index("response_id")[column]
+            responses[column] = responses["response_id"].map(first)
     return responses
 
 

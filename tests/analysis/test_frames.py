@@ -17,6 +17,7 @@ import analysis.frames
 from analysis.frames import (
     ANSWER_COLUMNS,
     COLUMNS,
+    LIST_DTYPES,
     METRIC_MISSING_COLUMNS,
     PARTICIPANT_COLUMNS,
     RESPONSE_COLUMNS,
@@ -137,7 +138,7 @@ def test_codebook_describes_every_column_of_every_frame_once():
         assert book.loc[book["frame"] == frame, "column"].tolist() == list(columns)
     assert not book.duplicated(["frame", "column"]).any()
     assert (book["description"].str.len() > 10).all()
-    assert set(book["dtype"]) <= {"int", "float", "str", "bool", "datetime", "list"}
+    assert set(book["dtype"]) <= {"int", "float", "str", "bool", "datetime", *LIST_DTYPES}
 
 
 def test_trial_columns_are_the_inputs_then_metrics_with_reasons():

@@ -52,10 +52,12 @@ def test_analyst_walk_through_trials_csv_into_pandas(
 def test_every_dataset_in_every_format_has_the_documented_columns(
     client: TestClient, db: Session, demo: Study, viewer_headers: dict[str, str], dataset: str
 ) -> None:
-    columns = [
-        spec.name
-        for spec in export_service.dataset_columns(dataset, study_instrument_set(db, demo).factors)
-    ]
+    specs = export_service.dataset_columns(
+        dataset, study_instrument_set(db, demo).factors, export_service.condition_kinds(db, demo)
+    )
+    # CSV has no list columns: each is a long dataset of its own (test_export_shape.py).
+    columns = {fmt: [spec.name for spec in specs] for fmt in export_service.FORMATS}
+    columns["csv"] = [spec.name for spec in export_service.csv_columns(specs)]
     sha = client.get("/api/studies/demo/protocol", headers=viewer_headers).json()["sha256"]
     shapes = set()
     for fmt in export_service.FORMATS:
@@ -66,7 +68,7 @@ def test_every_dataset_in_every_format_has_the_documented_columns(
         assert f'filename="demo-{dataset}.{fmt}"' in response.headers["content-disposition"]
         frame = read(response, fmt)
         if not frame.empty:
-            assert list(frame.columns) == columns, fmt
+            assert list(frame.columns) == columns[fmt], fmt
         shapes.add(len(frame))
     assert len(shapes) == 1  # the same rows whatever the format
     if dataset in ("answers", "participants", "trials"):
@@ -124,9 +126,10 @@ def test_codebook_covers_every_column_and_item(
 ) -> None:
     book = client.get("/api/studies/demo/export/codebook.json", headers=viewer_headers).json()
     factors = study_instrument_set(db, demo).factors
+    kinds = export_service.condition_kinds(db, demo)
     for name in export_service.DATASETS:
         documented = [c["column"] for c in book["datasets"][name]["columns"]]
-        expected = [s.name for s in export_service.dataset_columns(name, factors)]
+        expected = [s.name for s in export_service.dataset_columns(name, factors, kinds)]
         assert documented == expected, name
     trials = {c["column"]: c for c in book["datasets"]["trials"]["columns"]}
     assert trials["warmth_norm"]["instrument"] == "rosas/1"

@@ -9,7 +9,12 @@ from sqlmodel import Session
 
 from analysis import frames as tidy
 from app.models import AnswerCorrection
-from app.services.frame_loader import iter_answer_batches, load_study_frames, study_instrument_set
+from app.services.frame_loader import (
+    STATUS_COLUMNS,
+    iter_answer_batches,
+    load_study_frames,
+    study_instrument_set,
+)
 from app.services.trial_inputs import NO_SUMMARY_REASON
 from tests import factories
 
@@ -131,6 +136,7 @@ def test_an_empty_study_gives_empty_frames_with_every_column(db: Session) -> Non
     assert list(frames.responses.columns) == [
         *tidy.RESPONSE_COLUMNS,
         *tidy.factor_columns(["warmth", "competence", "discomfort"]),
+        *STATUS_COLUMNS,  # the visit's and the participant's status (issue 14)
     ]
 
 
