@@ -35,7 +35,6 @@ from analysis.quality import straightlining
 from analysis.rcm import METRICS
 from app.models import RobotSummary, Study
 from app.services.frame_loader import StudyFrames, iter_answer_tables, load_study_frames
-from app.services.protocols import study_protocol
 
 # The statistics modules (SciPy, statsmodels, plotly) are imported where they are used: the
 # exports module imports this one, and the answers export must not carry them (benchmarks.md).
@@ -278,8 +277,7 @@ def quality_flags_frame(session: Session, study: Study, frames: StudyFrames) -> 
     of straight-lined responses kept: the statistics read the answers for that check only, so
     the flags are theirs, with the memory of one batch.
     """
-    from analysis.statistics import data_quality
-    from app.services.statistics import MIN_SECONDS_PER_ITEM, task_minimum_times
+    from app.services.statistics import study_data_quality
 
     kept = frames.responses["response_id"].astype("int64").unique()
     straight = [frames.answers.iloc[0:0]]
@@ -293,16 +291,7 @@ def quality_flags_frame(session: Session, study: Study, frames: StudyFrames) -> 
             if found:
                 straight.append(batch[batch["response_id"].isin(found)])
     answers = pd.concat(straight, ignore_index=True)
-    human = [c for c, kind in frames.condition_kinds.items() if kind == "human"]
-    quality = data_quality(
-        answers,
-        frames.responses,
-        frames.trials,
-        human,
-        MIN_SECONDS_PER_ITEM,
-        minimum_times=task_minimum_times(study_protocol(study)),
-        robot_baselines=frames.robot_baselines,
-    )
+    quality = study_data_quality(study, frames, answers)
     flags = pd.DataFrame(
         quality["flags"],
         columns=["kind", "entity", "participant", "condition", "block_index", "reason"],

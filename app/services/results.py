@@ -21,7 +21,6 @@ from sqlmodel import Session, select
 
 from analysis.figures import study_figures
 from analysis.html_report import html_tables
-from analysis.statistics import data_quality
 from app.models import (
     AnswerCorrection,
     AuditEvent,
@@ -33,12 +32,7 @@ from app.models import (
     Trial,
 )
 from app.services.frame_loader import load_study_frames
-from app.services.protocols import study_protocol
-from app.services.statistics import (
-    MIN_SECONDS_PER_ITEM,
-    study_statistics_for,
-    task_minimum_times,
-)
+from app.services.statistics import study_data_quality, study_statistics_for
 from hcbench_wire.clock import utcnow
 
 logger = logging.getLogger(__name__)
@@ -238,18 +232,7 @@ def quality_flag_counts(session: Session, study: Study) -> dict[str, int]:
 
 
 def _quality_flag_counts(session: Session, study: Study) -> dict[str, int]:
-    frames = load_study_frames(session, study)
-    human = [code for code, kind in frames.condition_kinds.items() if kind == "human"]
-    quality = data_quality(
-        frames.answers,
-        frames.responses,
-        frames.trials,
-        human,
-        MIN_SECONDS_PER_ITEM,
-        minimum_times=task_minimum_times(study_protocol(study)),
-        robot_baselines=frames.robot_baselines,
-    )
-    return quality["counts"]
+    return study_data_quality(study, load_study_frames(session, study))["counts"]
 
 
 def plain_json(value: Any) -> Any:

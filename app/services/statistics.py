@@ -26,7 +26,7 @@ from sqlmodel import Session
 from analysis import frames as tidy, quality
 from analysis.html_report import to_html
 from analysis.latex import to_latex
-from analysis.statistics import study_statistics
+from analysis.statistics import data_quality, study_statistics
 from app.errors import InvalidInput
 from app.models import ParticipantStatus, SessionStatus, Study
 from app.models.protocol import Protocol
@@ -40,6 +40,7 @@ __all__ = [
     "filter_frames",
     "render_statistics",
     "statistics_of_frames",
+    "study_data_quality",
     "study_statistics_for",
     "task_minimum_times",
 ]
@@ -153,6 +154,26 @@ def task_minimum_times(protocol: Protocol) -> pd.DataFrame:
         cartons=protocol.parameters.cartons,
         robot_round_trips=protocol.parameters.robot_round_trips,
         v_max_mps=protocol.parameters.v_max_mps,
+    )
+
+
+def study_data_quality(
+    study: Study, frames: StudyFrames, answers: pd.DataFrame | None = None
+) -> dict[str, Any]:
+    """The statistics' data-quality part (flags and counts) for a study's frames.
+
+    ``answers`` replaces ``frames.answers`` where a caller has read only those the checks
+    need (the quality-flags export keeps only straight-lined responses' answers).
+    """
+    human = [code for code, kind in frames.condition_kinds.items() if kind == "human"]
+    return data_quality(
+        frames.answers if answers is None else answers,
+        frames.responses,
+        frames.trials,
+        human,
+        MIN_SECONDS_PER_ITEM,
+        minimum_times=task_minimum_times(study_protocol(study)),
+        robot_baselines=frames.robot_baselines,
     )
 
 
