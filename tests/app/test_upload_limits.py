@@ -55,6 +55,10 @@ class CountingBody:
             yield b"z" * self.chunk
 
 
+SLOTS_TAKEN_TIMEOUT_S = 60.0
+"""How long two uploads may take to start being read on a loaded machine."""
+
+
 @asynccontextmanager
 async def asgi_client(settings: Settings) -> AsyncIterator[httpx.AsyncClient]:
     """A client of the app (lifespan started) that streams request bodies chunk by chunk."""
@@ -192,7 +196,10 @@ def test_uploads_over_the_concurrency_bound_are_429_unread(
                 asyncio.create_task(client.post(IMPORT, content=b, headers=headers)) for b in held
             ]
             app_slots = upload_slots_of(client)
-            while app_slots.held < 2:  # both uploads are being read (waiting on the gate)
+            # Both uploads are being read (waiting on the gate): poll, bounded.
+            deadline = asyncio.get_running_loop().time() + SLOTS_TAKEN_TIMEOUT_S
+            while app_slots.held < 2:
+                assert asyncio.get_running_loop().time() < deadline, "uploads never took places"
                 await asyncio.sleep(0.01)
             third = CountingBody(MiB)
             refused = await client.post(IMPORT, content=third, headers=headers)

@@ -2,21 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from datetime import UTC, datetime
-from pathlib import Path
 
-import pytest
 import sqlalchemy as sa
 
 from app.db import downgrade_database, make_engine, upgrade_database
 from app.models.base import UTCDateTime
-from tests.support.databases import (
-    backends,
-    postgres_server_url,
-    private_postgres_database,
-    sqlite_url,
-)
 
 # The robot_summaries columns as revision 0007 has them (no sample count yet).
 JSON_COLUMNS = ("people", "near_speed_samples_mps", "disagreements")
@@ -48,17 +39,6 @@ STORED: dict[str, tuple[list[float] | None, int]] = {
     "00000000-0000-4000-8000-000000000003": ([0.25] * 12_345, 12_345),
     "00000000-0000-4000-8000-000000000004": (None, 0),
 }
-
-
-@pytest.fixture(params=backends())
-def empty_database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    if request.param == "sqlite":
-        yield sqlite_url(tmp_path / "empty.sqlite3")
-    else:
-        server = postgres_server_url()
-        assert server is not None
-        with private_postgres_database(server, "mig8") as url:
-            yield url
 
 
 def stored_counts(engine: sa.Engine) -> dict[str, int]:

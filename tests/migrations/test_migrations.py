@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from pathlib import Path
-
-import pytest
 import sqlalchemy as sa
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
@@ -19,12 +15,6 @@ from app.db import (
     make_engine,
     upgrade_database,
 )
-from tests.support.databases import (
-    backends,
-    postgres_server_url,
-    private_postgres_database,
-    sqlite_url,
-)
 
 CORE_TABLES = {
     "users",
@@ -36,17 +26,6 @@ CORE_TABLES = {
     "trials",
     "audit_events",
 }
-
-
-@pytest.fixture(params=backends())
-def empty_database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    if request.param == "sqlite":
-        yield sqlite_url(tmp_path / "empty.sqlite3")
-    else:
-        server = postgres_server_url()
-        assert server is not None
-        with private_postgres_database(server, "mig") as url:
-            yield url
 
 
 def table_names(url: str) -> set[str]:
