@@ -499,10 +499,8 @@ def decode_cost(samples: int = 2_000) -> dict[str, float]:
 
     key = keys.data_key(ROUTE, topic="/robot_1/odom", msgtype="nav_msgs/msg/Odometry")
     spec = robot.topics.odometry
-    started = time.perf_counter()
-    for _ in range(samples):
-        robot.subscriptions()
-    figures["subscriptions_us"] = round((time.perf_counter() - started) / samples * 1e6, 1)
+    # The worker checks a key's type and hash once (RobotFeed.checked_keys) and keeps each
+    # role's topic per robot (RobotFeed.specs): neither is a per-message cost.
     started = time.perf_counter()
     for _ in range(samples):
         type_mismatch(ROUTE, key, spec, robot)
@@ -564,8 +562,7 @@ def report(result: dict[str, Any]) -> list[str]:
     lines.append(
         f"per message: decode odometry {cost['odometry_decode_us']} µs, people "
         f"{cost['people_decode_us']} µs; RunRecorder.add {cost['odometry_record_us']} / "
-        f"{cost['people_record_us']} µs; the key's type check {cost['type_check_us']} µs, "
-        f"RosRobot.subscriptions() {cost['subscriptions_us']} µs, attachment "
-        f"{cost['attachment_us']} µs"
+        f"{cost['people_record_us']} µs; attachment {cost['attachment_us']} µs; once per key: "
+        f"the type and hash check {cost['type_check_us']} µs"
     )
     return lines

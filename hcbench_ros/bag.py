@@ -9,7 +9,7 @@ nothing usable is left. Every failure a person can fix is a :class:`BagError` sa
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +102,9 @@ def _read(reader: Reader, path: Path, robot: RosRobot) -> RunRecorder:
             f" {_listing(recorded)}. Set the robot's ros.topics.odometry.name (and the namespace)"
             " to the topic the robot recorded"
         )
+    # rosbag2 records each topic's RIHS01 type hash since Iron (none on Humble: "").
+    recorded_hashes = {connection.topic: connection.digest for connection in reader.connections}
+    distro = _distro(reader, robot)
     roles_by_topic: dict[str, tuple[str, str]] = {}
     for role, topic in wanted.items():
         if topic not in recorded:
@@ -112,8 +115,17 @@ def _read(reader: Reader, path: Path, robot: RosRobot) -> RunRecorder:
                 f"topic {topic} has type {recorded[topic]} in {path.name}, the protocol expects"
                 f" {expected} for {role}: fix the robot's ros.topics.{role}"
             )
+        digest = recorded_hashes.get(topic) or ""
+        if digest.startswith("RIHS01_") and digest != (known := cdr.type_hash(expected, distro)):
+            # The robot's definition of the type is not ROS 2 <distro>'s: its samples would
+            # be read with the wrong layout (the live path dead-letters such samples).
+            raise BagError(
+                f"topic {topic} was recorded in {path.name} as {expected} with type hash"
+                f" {digest}, but ROS 2 {distro}'s {expected} hashes to {known}: the robot's"
+                " definition of the type differs. Set the robot's ros.distro to the robot's"
+                " ROS 2 release, or record with the standard message package"
+            )
         roles_by_topic[topic] = (role, expected)
-    distro = _distro(reader, robot)
     recorder = RunRecorder(robot.frames)
     connections = [c for c in reader.connections if c.topic in roles_by_topic]
     decoded_odometry = 0
@@ -150,12 +162,14 @@ def write_bag(
     *,
     storage: str = "mcap",
     distro: str = "jazzy",
+    type_hashes: Mapping[str, str] | None = None,
 ) -> Path:
     """Write ``(topic, msgtype, t_ns, message)`` records as a rosbag2 directory at ``path``.
 
     A message given as ``bytes`` is written as it is (a fixture's broken sample); anything
     else is encoded as CDR of ``msgtype``. ``storage`` is ``"mcap"`` or ``"sqlite3"``.
-    Returns ``path``.
+    ``type_hashes`` (topic -> ``RIHS01_...``) records another type hash than the type's own
+    for a topic, as a robot with a changed message definition would. Returns ``path``.
     """
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {', '.join(STORAGES)}, not {storage!r}")
@@ -167,8 +181,19 @@ def write_bag(
         for topic, msgtype, t_ns, message in messages:
             connection = connections.get((topic, msgtype))
             if connection is None:
+                given = (type_hashes or {}).get(topic)
                 connection = connections[(topic, msgtype)] = writer.add_connection(
-                    topic, msgtype, typestore=store
+                    topic,
+                    msgtype,
+                    typestore=store,
+                    **(
+                        {
+                            "msgdef": store.generate_msgdef(msgtype, ros_version=2)[0],
+                            "rihs01": given,
+                        }
+                        if given is not None
+                        else {}
+                    ),
                 )
             raw = (
                 bytes(message)

@@ -38,7 +38,7 @@ import threading
 import time
 from collections import OrderedDict, deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from typing import Any
 
@@ -153,13 +153,18 @@ class RosQueue:
 
 @dataclass
 class TopicCounts:
-    """What one configured topic delivered since the server started listening."""
+    """What one configured topic delivered since the server started listening.
+
+    ``gaps`` and ``missing`` are the robot's recorder's (``hcbench_ros.run.TopicTally``: jumps
+    in the sequence numbers, and the numbers skipped in them), copied in when reported, so
+    the robot's report and its summaries count them one way.
+    """
 
     messages: int = 0
     decoded: int = 0
     dead_letters: int = 0
     gaps: int = 0
-    last_seq: int | None = None
+    missing: int = 0
     last_key: str | None = None
     last_received_at: datetime | None = None
 
@@ -169,6 +174,7 @@ class TopicCounts:
             "decoded": self.decoded,
             "dead_letters": self.dead_letters,
             "gaps": self.gaps,
+            "missing": self.missing,
             "last_key": self.last_key,
             "last_received_at": (
                 self.last_received_at.isoformat() if self.last_received_at else None
@@ -605,7 +611,7 @@ class RosIngest:
             feed.recorder.count_rejected(robot.topic_name(spec), spec.type, reason)
             self._dead_letter(item, "cdr", reason)
             return
-        seq = self._sequence(item, counts)
+        seq = self._sequence(item)
         counts.decoded += 1
         self.counters["decoded"] += 1
         topic = robot.topic_name(spec)
@@ -620,19 +626,14 @@ class RosIngest:
         elif item.role == "navigation_status":
             self._goals_changed(feed)
 
-    def _sequence(self, item: RosSample, counts: TopicCounts) -> int | None:
+    def _sequence(self, item: RosSample) -> int | None:
+        """The attachment's sequence number (the recorder counts the gaps in it)."""
         try:
             attachment = ros_keys.parse_attachment(item.attachment)
         except messages.CdrError as exc:
             self._dead_letter(item, "attachment", f"{item.key}: {exc}; the sample was kept")
             return None
-        if attachment is None:
-            return None
-        seq = attachment.sequence_number
-        if counts.last_seq is not None and seq > counts.last_seq + 1:
-            counts.gaps += seq - counts.last_seq - 1
-        counts.last_seq = seq
-        return seq
+        return None if attachment is None else attachment.sequence_number
 
     # --- trials and goal runs ----------------------------------------------------------------
 
@@ -903,7 +904,16 @@ class RosIngest:
         with self._offers_lock:
             offers = list(self._offers.get((robot.route, robot.domain), {}).values())
         feed = self._feeds.get(robot_id)
-        counts = dict(feed.counts) if feed is not None else {}
+        counts: dict[str, TopicCounts] = {}
+        if feed is not None:
+            tallies = {tally.topic: tally for tally in feed.recorder.tallies}
+            for role, seen in list(feed.counts.items()):
+                tally = tallies.get(robot.topic_name(feed.specs[role]))
+                counts[role] = replace(
+                    seen,
+                    gaps=tally.gaps if tally else 0,
+                    missing=tally.missing if tally else 0,
+                )
         return {
             "robot_id": robot_id,
             "study": target.study,

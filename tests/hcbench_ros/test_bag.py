@@ -166,6 +166,45 @@ def test_a_topic_of_another_type_is_refused(tmp_path: Path, sim_run: SimRun, tra
         read_bag(bag, sim_run.robot)
 
 
+WRONG_HASH = "RIHS01_" + "ab" * 32
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_topic_recorded_with_another_type_hash_is_refused_naming_the_expected_type(
+    tmp_path: Path, sim_run: SimRun, traffic: list, storage: str
+) -> None:
+    # A robot whose Odometry definition differs from Jazzy's: rosbag2 records its hash.
+    bag = write_bag(
+        tmp_path / "run", traffic, storage=storage, type_hashes={"/robot_1/odom": WRONG_HASH}
+    )
+    expected = messages.type_hash("nav_msgs/msg/Odometry", "jazzy")
+    # The reference hash is the ros-z regression vector of tests/hcbench_ros/test_messages.py.
+    assert expected.startswith("RIHS01_3cc97dc7fb7502f8")
+    with pytest.raises(BagError) as caught:
+        read_bag(bag, sim_run.robot)
+    assert str(caught.value).startswith(
+        f"topic /robot_1/odom was recorded in run as nav_msgs/msg/Odometry with type hash"
+        f" {WRONG_HASH}, but ROS 2 jazzy's nav_msgs/msg/Odometry hashes to {expected}"
+    )
+    assert "ros.distro" in str(caught.value)
+
+
+def test_recorded_type_hashes_that_match_are_read(
+    tmp_path: Path, sim_run: SimRun, traffic: list
+) -> None:
+    # The hashes rosbags' writer records by default are the types' own: the check passes.
+    own = messages.type_hash("nav_msgs/msg/Odometry", "jazzy")
+    bag = write_bag(tmp_path / "run", traffic, type_hashes={"/robot_1/odom": own})
+    metadata = YAML(typ="safe").load((bag / "metadata.yaml").read_text())
+    recorded = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+        for t in metadata["rosbag2_bagfile_information"]["topics_with_message_count"]
+    }
+    assert recorded["/robot_1/odom"] == own
+    assert recorded["/robot_1/tf"] == messages.type_hash("tf2_msgs/msg/TFMessage", "jazzy")
+    assert read_bag(bag, sim_run.robot).tallies
+
+
 @pytest.mark.parametrize(
     "kind", ["garbage mcap", "directory without metadata", "text file", "missing"]
 )

@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from app.bus.ros_ingest import discovery_lines
 from hcbench_ros import keys, messages
 from hcbench_ros.config import RosRobot
 from hcbench_ros.sim import RosSimPublisher
@@ -130,3 +131,38 @@ def test_discovery_is_for_signed_in_people_and_names_robots_without_a_block(
     unknown = bus.client.get("/api/robots/json-robot/ros", headers=headers)
     assert unknown.status_code == 404
     assert "has no ros block in the protocol of an active" in unknown.json()["detail"]
+
+
+def test_a_robot_nothing_was_heard_from_has_every_topic_missing_in_words() -> None:
+    # What the console shows (each line's text as it is) before any liveliness token arrived.
+    robot = RosRobot.model_validate(ros_block("rmw_zenoh"))
+    text = {line["role"]: line["text"] for line in discovery_lines(robot, [], {})}
+    assert text["people"] == "no people topic found (expected /robot_1/people as " + PEOPLE + ")"
+    assert text["odometry"].startswith("no odometry topic found (expected /robot_1/odom")
+    untracked = RosRobot.model_validate(ros_block("ros2dds", topics={"people": None}))
+    (people,) = [line for line in discovery_lines(untracked, [], {}) if line["role"] == "people"]
+    assert people["state"] == "not_configured"
+    assert people["text"] == "no people topic configured: the summary has no people"
+
+
+def test_the_server_subscribes_to_the_named_topics_only(bus: RosBus) -> None:
+    robot_id = f"named-{bus.route}"
+    robot = RosRobot.model_validate(ros_block(bus.route))
+    # The robot's camera, on the route's key under the same namespace: a `robot_1/**`
+    # subscriber would pull it across the network.
+    camera = keys.data_key(
+        bus.route, topic="/robot_1/camera/image_raw", msgtype="sensor_msgs/msg/Image"
+    )
+    image = bus.robot_session.declare_publisher(camera)
+    try:
+        with RosSimPublisher(bus.robot_session, robot, robot_id) as publisher:
+            make_ros_study(bus, robot_id, ros_block(bus.route))
+            # Every named topic is matched: the server's subscribers (declared together) are in.
+            wait_until(
+                lambda: all(publisher.matching(topic) for topic in publisher.keys),
+                timeout_s=BUS_TIMEOUT_S,
+                what="the server to subscribe to the robot's four topics",
+            )
+            assert not image.matching_status.matching, camera
+    finally:
+        image.undeclare()

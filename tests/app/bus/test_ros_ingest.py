@@ -313,3 +313,59 @@ def test_a_goal_outside_any_trial_is_stored_unassigned(bus: RosBus, short_run: S
     assert run["final_status"] == "succeeded"
     assert document["duration_s"] == pytest.approx(short_run.robot[-1][0], abs=1e-6)
     assert math.isfinite(document["path_length_m"])
+
+
+def test_lost_samples_are_reported_as_sequence_gaps(bus: RosBus, short_run: SimResult) -> None:
+    # Only rmw_zenoh's attachment carries sequence numbers: the same loss on the ros2dds route
+    # (whose bridge sends no attachment) cannot be seen, and no gap is made up.
+    expected_gaps = (2, 4) if bus.route == "rmw_zenoh" else (0, 0)
+    robot_id = f"ros-{bus.route}-d"
+    ros = ros_block(bus.route)
+    robot = RosRobot.model_validate(ros)
+    make_ros_study(bus, robot_id, ros)
+    odom = "/robot_1/odom"
+    *motion, final_status = ros_messages(
+        short_run, robot, t0_s=T0_S + 200, goal_id=uuid.uuid4().bytes
+    )
+    odometry = [m for m in motion if m[0] == odom]
+    # Sequence numbers the network "lost": one jump of three, one of one.
+    lost = {5, 6, 7, 20}
+    gid = bytes(range(16))
+    with RosSimPublisher(bus.robot_session, robot, robot_id) as publisher:
+        wait_matched(publisher, robot)
+        publisher.publish_all([m for m in motion if m[0] != odom])
+        for seq, (_topic, msgtype, t_ns, message) in enumerate(odometry, start=1):
+            if seq not in lost:
+                bus.robot_session.put(
+                    publisher.keys[odom],
+                    messages.encode(message, msgtype, robot.distro),
+                    attachment=(
+                        keys.make_attachment(seq, t_ns, gid) if bus.route == "rmw_zenoh" else None
+                    ),
+                )
+        wait_until(
+            lambda: decoded(bus, robot_id, "odometry") == len(odometry) - len(lost),
+            timeout_s=BUS_TIMEOUT_S,
+            what="the odometry that was not lost",
+        )
+        publisher.publish_all([final_status])
+
+        def stored() -> RobotSummary | None:
+            with bus.db() as db:
+                query = select(RobotSummary).where(RobotSummary.robot_id == robot_id)
+                return db.exec(query).first()
+
+        summary = wait_until(stored, timeout_s=BUS_TIMEOUT_S, what="the goal's own summary")
+    document = json.loads(summary.raw_payload)
+    ros_extra = document["extra"]["ros"]
+    topics = {t["topic"]: t for t in ros_extra["topics"]}
+    # rmw_zenoh: two jumps in the numbers (gaps), four numbers never received (missing).
+    assert (topics[odom]["gaps"], topics[odom]["missing"]) == expected_gaps
+    assert topics[odom]["messages"] == len(odometry) - len(lost)
+    assert (ros_extra["gaps"], ros_extra["missing"]) == expected_gaps
+    assert len(document["trajectory"]["robot"]) == len(odometry) - len(lost)
+    # The robot's ROS report counts them the same way.
+    report = bus.client.get(f"/api/robots/{robot_id}/ros", headers=bus.viewer_headers).json()
+    (line,) = [t for t in report["topics"] if t["role"] == "odometry"]
+    assert (line["gaps"], line["missing"]) == expected_gaps
+    assert line["decoded"] == len(odometry) - len(lost)

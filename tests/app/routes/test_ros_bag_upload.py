@@ -46,6 +46,8 @@ class RecordedRun:
     directory: Path
     zip_bytes: bytes
     mcap_bytes: bytes
+    sqlite3_zip_bytes: bytes
+    """The same messages in rosbag2's sqlite3 storage (a .db3 and metadata.yaml), zipped."""
     trajectory: dict[str, Any]
     duration_s: float
 
@@ -88,13 +90,16 @@ def recorded_run() -> RecordedRun:
     result = CartonTaskSim(task).run()
     root = Path(tempfile.mkdtemp(prefix="hcbench-rosbag-fixture-"))
     atexit.register(shutil.rmtree, root, True)
-    directory = write_bag(root / "trial-run", ros_messages(result, RosRobot(), t0_s=T0_S))
+    traffic = ros_messages(result, RosRobot(), t0_s=T0_S)
+    directory = write_bag(root / "trial-run", traffic)
+    db3_bag = write_bag(root / "sqlite3" / "trial-run", traffic, storage="sqlite3")
     (mcap,) = directory.glob("*.mcap")
     trajectory = sim_trajectory(result)
     return RecordedRun(
         directory=directory,
         zip_bytes=_zip_directory(directory),
         mcap_bytes=mcap.read_bytes(),
+        sqlite3_zip_bytes=_zip_directory(db3_bag),
         trajectory=trajectory,
         duration_s=trajectory["robot"][-1][0] - trajectory["robot"][0][0],
     )
@@ -199,6 +204,23 @@ def test_a_zipped_bag_becomes_the_trials_summary_once(
     first = db.get(RobotSummary, body["summary_id"])
     assert first is not None and first.status == SummaryStatus.unassigned
     assert f"replaced on trial {trial.id}" in (first.status_reason or "")
+
+
+@sqlite_only
+def test_a_zipped_sqlite3_bag_gives_the_same_summary(
+    client: TestClient, db: Session, experimenter_headers: dict[str, str]
+) -> None:
+    study, trial = robot_trial(db)
+    response = upload(client, trial.id, recorded_run().sqlite3_zip_bytes, experimenter_headers)
+    assert response.status_code == 201, response.text
+    body = response.json()
+    assert body["status"] == "assigned" and body["window"] == "trial"
+    # Reference: analysis.rcm.summarize_trajectory of the motion the bag records.
+    expected = expected_figures(study)
+    assert abs(body["duration_s"] - expected.duration_s) <= 1e-9
+    assert abs(body["path_length_m"] - expected.path_length_m) <= 1e-9
+    topics = {t["topic"]: t["messages"] for t in body["topics"]}
+    assert topics["/odom"] == len(recorded_run().trajectory["robot"])
 
 
 @sqlite_only
