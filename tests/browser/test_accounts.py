@@ -2,7 +2,8 @@
 role, disable, re-enable, reset a password, the last admin refused), the first sign-in that
 must choose a password, and everyone's own API tokens and password on /account.
 
-One server for the module; the tests run in file order and share the account ``erika``.
+One server for the module; each test signs in with accounts of its own (a viewer manages
+their own tokens), so the tests need no order.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from playwright.sync_api import expect
 
 from tests.browser.conftest import (
     LiveServer,
+    create_users,
     new_page,
     no_horizontal_scroll,
     sign_in,
@@ -28,6 +30,8 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 SLOW_MS = 30_000
 USERNAME = "erika"
 ERIKA_PASSWORD = "erika's own password"
+TOKEN_USER = "tobias"
+TOKEN_PASSWORD = "tobias's own password"
 
 
 def open_accounts(page: Any, server: LiveServer) -> None:
@@ -167,13 +171,15 @@ def test_admin_manages_an_account_through_its_whole_life(  # type: ignore[no-unt
 
 
 def test_a_user_creates_uses_and_revokes_a_token_and_changes_their_password(  # type: ignore[no-untyped-def]
-    browser, server: LiveServer
+    browser, server: LiveServer, api: httpx.Client
 ) -> None:
+    create_users(api, {TOKEN_USER: "viewer"}, TOKEN_PASSWORD)
     context, page = new_page(browser)
-    submit_sign_in(page, server, USERNAME, ERIKA_PASSWORD + " 2")
+    submit_sign_in(page, server, TOKEN_USER, TOKEN_PASSWORD)
     page.wait_for_url(f"{server.url}/")
-    page.get_by_role("link", name=re.compile(USERNAME)).click()
+    page.get_by_role("link", name=re.compile(TOKEN_USER)).click()
     page.wait_for_url(f"{server.url}/account")
+    assert no_horizontal_scroll(page), "/account scrolls sideways at 1366x768"
 
     page.get_by_label("Token name").fill("laptop analysis")
     page.get_by_role("button", name="Create token").click()
@@ -184,7 +190,7 @@ def test_a_user_creates_uses_and_revokes_a_token_and_changes_their_password(  # 
 
     with httpx.Client(base_url=server.url, timeout=SLOW_MS / 1000) as script:
         headers = {"Authorization": f"Bearer {secret}"}
-        assert script.get("/api/me", headers=headers).json()["username"] == USERNAME
+        assert script.get("/api/me", headers=headers).json()["username"] == TOKEN_USER
         page.goto(f"{server.url}/account")
         assert secret not in page.content()
         expect(row.locator("td").nth(3)).to_have_text(re.compile(r"\d{4}-\d\d-\d\d \d\d:\d\d"))
@@ -195,15 +201,15 @@ def test_a_user_creates_uses_and_revokes_a_token_and_changes_their_password(  # 
 
     # Their own password, with the current one.
     page.get_by_label("Current password").fill("not the password at all")
-    page.get_by_label("New password", exact=True).fill("erika's third password")
-    page.get_by_label("New password again").fill("erika's third password")
+    page.get_by_label("New password", exact=True).fill("tobias's new password")
+    page.get_by_label("New password again").fill("tobias's new password")
     page.get_by_role("button", name="Change password").click()
     expect(page.get_by_test_id("password-error")).to_have_text(
         "The current password is wrong; nothing changed."
     )
-    page.get_by_label("Current password").fill(ERIKA_PASSWORD + " 2")
-    page.get_by_label("New password", exact=True).fill("erika's third password")
-    page.get_by_label("New password again").fill("erika's third password")
+    page.get_by_label("Current password").fill(TOKEN_PASSWORD)
+    page.get_by_label("New password", exact=True).fill("tobias's new password")
+    page.get_by_label("New password again").fill("tobias's new password")
     page.get_by_role("button", name="Change password").click()
     expect(page.get_by_test_id("password-changed")).to_be_visible()
     page.goto(f"{server.url}/")  # still signed in

@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 from playwright.sync_api import expect
 
+from app.services.exports import DATASETS, FORMATS
 from tests.browser.conftest import (
     LiveServer,
     create_users,
@@ -202,5 +203,15 @@ def test_page_fits_a_1920x1080_screen(browser, server: LiveServer, artifacts_dir
         "[data-testid=datasets] tbody tr", "rows => rows.map(r => r.getBoundingClientRect().height)"
     )
     assert max(heights) < 60, heights
+    # Every dataset of the export registry, in its order, in every format; and each link answers
+    # with the page's own cookie (the CSV, the cheapest to ask for every one).
+    assert rows.evaluate_all("rows => rows.map(r => r.dataset.dataset)") == list(DATASETS)
+    for name in DATASETS:
+        for fmt in FORMATS:
+            expect(page.get_by_test_id(f"export-{name}-{fmt}")).to_have_attribute(
+                "href", f"/api/studies/demo/export/{name}.{fmt}"
+            )
+        answer = page.request.get(f"{server.url}/api/studies/demo/export/{name}.csv")
+        assert answer.status == 200, (name, answer.status, answer.text()[:200])
     assert page.errors == []
     context.close()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import re
+from datetime import date, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -192,6 +193,45 @@ def test_audit_page_filters_pages_and_exports(browser, server: LiveServer, api: 
     assert {r["study"] for r in exported} == {"audit-a"}
     assert {r["action"] for r in exported} == {"participant.enrol"}
     assert {int(r["id"]) for r in exported} == set(first_page_ids) | set(second_page_ids)
+
+    # By who: the study the experimenter makes on the studies page, none of the admin's events.
+    page.goto(f"{server.url}/")
+    new_study = page.locator("#new-study")
+    new_study.locator("input[name=slug]").fill("audit-mine")
+    new_study.get_by_role("button", name="Create").click()
+    page.wait_for_url(f"{server.url}/studies/audit-mine")
+    page.goto(f"{server.url}/audit")
+    page.get_by_test_id("filter-actor").fill("life-exp")
+    page.get_by_role("button", name="Filter").click()
+    page.wait_for_url(re.compile(r"/audit\?actor=life-exp$"))
+    expect(rows.first).to_be_visible()
+    assert set(rows.locator("td:nth-child(2)").all_inner_texts()) == {f"user:{EXPERIMENTER}"}
+    expect(rows.filter(has_text="study.create").filter(has_text="audit-mine")).to_have_count(1)
+
+    # By date (UTC days, both ends included): the day of the events, then the day before the
+    # server's first event, when nothing happened; the filters stay together.
+    day = api.get("/api/audit", params={"study": "audit-mine"}).json()[0]["at"][:10]
+    total = int(api.get("/api/audit", params={"limit": 1}).headers["X-Total-Count"])
+    oldest = api.get("/api/audit", params={"limit": 1, "offset": total - 1}).json()[0]["at"]
+    before = (date.fromisoformat(oldest[:10]) - timedelta(days=1)).isoformat()
+    page.get_by_test_id("filter-from").fill(day)
+    page.get_by_test_id("filter-to").fill(day)
+    page.get_by_role("button", name="Filter").click()
+    page.wait_for_url(re.compile(rf"actor=life-exp&from={day}&to={day}$"))
+    expect(rows.filter(has_text="audit-mine")).to_have_count(1)
+    page.get_by_test_id("filter-from").fill(before)
+    page.get_by_test_id("filter-to").fill(before)
+    page.get_by_role("button", name="Filter").click()
+    page.wait_for_url(re.compile(rf"from={before}&to={before}$"))
+    expect(page.get_by_test_id("audit-range")).to_have_text("No events match.")
+    expect(page.get_by_test_id("audit-events")).to_have_count(0)
+    # "To" before "from": refused beside the form, in the API's words.
+    page.get_by_test_id("filter-from").fill(day)
+    page.get_by_role("button", name="Filter").click()
+    expect(page.get_by_test_id("audit-error")).to_have_text(
+        api.get("/api/audit", params={"from": day, "to": before}).json()["detail"]
+    )
+    expect(page.get_by_test_id("filter-from")).to_have_value(day)
 
     # A bad date typed into the address is refused beside the form, in the API's words.
     page.goto(f"{server.url}/audit?from=yesterday")

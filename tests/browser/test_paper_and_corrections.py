@@ -9,6 +9,8 @@ through the API to the point where a block awaits its questionnaire.
 
 from __future__ import annotations
 
+import csv
+import io
 import re
 import uuid
 from typing import Any
@@ -96,6 +98,12 @@ def test_an_experimenter_enters_a_paper_questionnaire_and_corrects_an_answer(
     stored = api.get(f"{BASE}/responses/{response_id}").json()
     assert stored["source"] == "paper" and stored["total_time_s"] == 95.0
     assert {a["item"]: a["value"] for a in stored["answers"]}["awful"] == 2
+    # Marked as paper in the data: the responses dataset says so.
+    exported = api.get(f"{BASE}/export/responses.csv")
+    assert exported.status_code == 200, exported.text
+    exported_rows = csv.DictReader(io.StringIO(exported.text))
+    (in_export,) = [r for r in exported_rows if r["response_id"] == str(response_id)]
+    assert in_export["source"] == "paper"
 
     # A value outside the scale is refused in the row's form, in the API's words.
     answers = page.get_by_test_id("answers")
@@ -121,6 +129,10 @@ def test_an_experimenter_enters_a_paper_questionnaire_and_corrects_an_answer(
     assert re.fullmatch(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC", cells[0]), cells
     assert cells[1:] == ["runner", "Happy", "4", "8", "paper sheet says 8; typed 4"], cells
     page.screenshot(path=str(artifacts_dir / "response-corrected.png"), full_page=True)
+    # The original answer stays as it was stored; the correction is kept beside it.
+    now_stored = api.get(f"{BASE}/responses/{response_id}").json()["answers"]
+    happy_now = next(a for a in now_stored if a["item"] == "happy")
+    assert (happy_now["value"], happy_now["original_value"], happy_now["corrected"]) == (8, 4, True)
 
     # The entered block cannot be entered again: the page says so instead of a form.
     page.goto(f"{server.url}/studies/demo/sessions/{session_id}/paper?block={block_id}")
@@ -138,9 +150,13 @@ def test_an_experimenter_enters_a_paper_questionnaire_and_corrects_an_answer(
     assert not page.errors, page.errors
     context.close()
 
-    # At 1920x1080 the response page and the listing fit the width as well.
+    # At 1920x1080 the paper form, the response page and the listing fit the width as well.
+    other_visit, other_block = visit_awaiting_questionnaire(api)
     wide, page = new_page(browser, 1920, 1080)
     sign_in_as(page, server, "runner", PASSWORD)
+    page.goto(f"{server.url}/studies/demo/sessions/{other_visit}/paper?block={other_block}")
+    expect(page.get_by_test_id("paper-form").locator("tr[data-item]")).to_have_count(len(ITEMS))
+    assert no_horizontal_scroll(page), "the paper form scrolls sideways at 1920x1080"
     for path in (f"/studies/demo/responses/{response_id}", "/studies/demo/responses"):
         page.goto(f"{server.url}{path}")
         expect(page.locator("h1")).to_be_visible()
@@ -170,6 +186,7 @@ def test_a_viewer_reads_responses_without_forms_and_cannot_correct(
     page.get_by_test_id("responses-link").click()
     page.wait_for_url("**/studies/demo/responses")
     expect(page.get_by_test_id("responses").locator("tbody tr").first).to_be_visible()
+    assert no_horizontal_scroll(page), "the responses listing scrolls sideways at 1366x768"
 
     page.goto(f"{server.url}/studies/demo/responses/{response_id}")
     expect(page.get_by_test_id("response-source")).to_have_text("paper")

@@ -197,6 +197,67 @@ def test_an_experimenter_edits_a_draft_and_sees_each_refusal_in_place(
     )
 
 
+def api_problems(api: Any, slug: str, document: dict[str, Any]) -> list[str]:
+    """The messages the API itself gives for ``document`` (what the page must show)."""
+    answer = api.put(f"/api/studies/{slug}/protocol", json=document)
+    assert answer.status_code == 422, answer.text
+    return [p["msg"].removeprefix("Value error, ") for p in answer.json()["errors"]]
+
+
+def test_an_experimenter_sets_the_robot_conditions_and_questionnaires(
+    server: LiveServer, api: Any, open_page: Any
+) -> None:
+    created = api.post("/api/studies", json={"slug": "draft-lists", "template": "carton-task"})
+    assert created.status_code == 201, created.text
+    original = api.get("/api/studies/draft-lists/protocol").json()["protocol"]
+    page = open_page(EXPERIMENTER)
+    page.goto(f"{server.url}/studies/draft-lists/protocol")
+    expect(field(page, "robot_id")).to_have_value("robot-1")
+
+    # A robot id the bus cannot carry: the API's own words, under the field.
+    (expected,) = api_problems(api, "draft-lists", {**original, "robot_id": "robot 2"})
+    field(page, "robot_id").fill("robot 2")
+    assert save(page).status == 422
+    expect(problem_next_to(page, "robot_id")).to_have_text(expected)
+    expect(field(page, "robot_id")).to_have_attribute("aria-invalid", "true")
+    field(page, "robot_id").fill("tiago-2")
+
+    # A new condition with a code already taken: said over the conditions, in the API's words.
+    taken = {"code": "SNL", "label": "ORCA", "description": "", "kind": "robot"}
+    (expected,) = api_problems(
+        api, "draft-lists", {**original, "conditions": [*original["conditions"], taken]}
+    )
+    page.get_by_test_id("add-condition").click()
+    field(page, "conditions.5.code").fill("SNL")
+    field(page, "conditions.5.label").fill("ORCA")
+    assert save(page).status == 422
+    expect(page.locator('[data-errors-for="conditions"] .field-error')).to_have_text(expected)
+    field(page, "conditions.5.code").fill("ORCA")
+    field(page, "conditions.5.description").fill("Optimal reciprocal collision avoidance.")
+    # move_base is dropped; Godspeed (in French) joins RoSAS after each block.
+    page.get_by_test_id("remove-condition-3").click()
+    expect(page.locator("#conditions tr")).to_have_count(5)
+    page.get_by_test_id("add-instrument").click()
+    field(page, "instruments.1.id").select_option("godspeed|")
+    field(page, "instruments.1.language").select_option("fr")
+
+    assert save(page).status == 200
+    expect(page.get_by_test_id("save-status")).to_contain_text("Saved")
+    expect(page.locator(".field-error[data-problem]")).to_have_count(0)
+    stored = api.get("/api/studies/draft-lists/protocol").json()["protocol"]
+    assert stored["robot_id"] == "tiago-2"
+    assert [c["code"] for c in stored["conditions"]] == ["SNL", "TDP", "CADRL", "HH", "ORCA"]
+    assert stored["conditions"][4]["label"] == "ORCA"
+    assert [(u["id"], u["version"], u["language"]) for u in stored["instruments"]] == [
+        ("rosas", "1", "en"),
+        ("godspeed", None, "fr"),
+    ]
+    page.reload()
+    expect(field(page, "robot_id")).to_have_value("tiago-2")
+    expect(field(page, "instruments.1.id")).to_have_value("godspeed|")
+    expect(field(page, "conditions.4.code")).to_have_value("ORCA")
+
+
 def test_a_frozen_protocol_offers_a_new_version_and_shows_its_changes(
     server: LiveServer, api: Any, open_page: Any
 ) -> None:

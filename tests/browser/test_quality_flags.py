@@ -112,6 +112,17 @@ def test_an_experimenter_excludes_a_fast_questionnaire(browser, live: LiveServer
     assert reviewed["review_reason"] == "Said she tapped through to finish quickly."
     assert reviewed["reviewed_by"] == "flagger"
     assert all(r["reviewed"] == "false" for r in rows if r is not reviewed)
+
+    # The review is audited: the audit log names who, with the reason and the exclusion.
+    page.goto(f"{live.url}/audit?study=demo&actor=flagger&action=quality_flag.review")
+    events = page.get_by_test_id("audit-events").locator("tbody tr")
+    expect(events).to_have_count(1)
+    expect(events.first).to_contain_text("user:flagger")
+    expect(events.first).to_contain_text(f"quality_flag fast_response/{entity}")
+    events.first.get_by_text("details").click()
+    after = events.first.locator("pre").last
+    expect(after).to_contain_text('"reason": "Said she tapped through to finish quickly."')
+    expect(after).to_contain_text('"exclude": true')
     context.close()
 
 

@@ -1,5 +1,6 @@
-"""The sessions monitor in Chromium: every visit of a study on one live page, updated by the
-study's event stream without a reload, sortable, read-only for a viewer, closed to anonymous.
+"""The sessions monitor in Chromium: every visit of a study on one live page (block, trial, the
+robot's and the tablet's state, time in block, last event), updated by the study's event stream
+without a reload, sortable, read-only for a viewer, closed to anonymous.
 
 One server for the module; the tests share the study ``watch`` and run in file order (the
 admin's walk-through plans the visits the viewer then sees).
@@ -94,6 +95,23 @@ def test_the_monitor_follows_the_visits_live_and_sorts(
     expect(row(page, "P001").locator('[data-col="last"]')).to_contain_text("trial.start")
     assert page.evaluate("window.notReloaded === true")
 
+    # Robot and tablet: no robot has been heard from, and no tablet is paired yet.
+    expect(row(page, "P002").locator('[data-col="robot"]')).to_have_text(
+        re.compile(r"^robot-1\s+offline$")
+    )
+    tablet_cell = row(page, "P001").locator('[data-col="tablet"]')
+    expect(tablet_cell).to_have_text("No tablet paired.")
+    # The participant's tablet pairs with its code: the row says so by itself.
+    pairing = api.post(f"/api/studies/{SLUG}/sessions/{first}/tablet/pairing")
+    assert pairing.status_code in (200, 201), pairing.text
+    tablet_context, tablet = new_page(browser, 800, 1280)
+    tablet.goto(pairing.json()["url"])
+    tablet.wait_for_selector("#screen-waiting:not([hidden])")
+    expect(tablet_cell).to_have_text(re.compile(r"^paired\s+Waiting screen$"))
+    expect(row(page, "P002").locator('[data-col="tablet"]')).to_have_text("No tablet paired.")
+    tablet_context.close()
+    assert page.evaluate("window.notReloaded === true")
+
     # A third visit, one block ahead of the first: both blocks under way, started apart.
     third = enrol_and_plan(api)
     expect(page.get_by_test_id("monitor-row")).to_have_count(3)
@@ -109,6 +127,13 @@ def test_the_monitor_follows_the_visits_live_and_sorts(
     expect(third_time).to_have_text(re.compile(r"^\d+:\d\d$"))
     expect(row(page, "P001").locator('[data-col="block"]')).to_contain_text("Block 1/5")
     expect(row(page, "P001").locator('[data-col="trial"]')).to_contain_text("running")
+    # A robot condition's trial runs on the protocol's robot: the row says it is in use.
+    state = api.get(f"/api/studies/{SLUG}/sessions/{first}").json()
+    running = [t for b in state["blocks"] for t in b["trials"] if t["status"] == "running"]
+    assert [t["robot_id"] for t in running] == ["robot-1"], running
+    expect(row(page, "P001").locator('[data-col="robot"]')).to_have_text(
+        re.compile(r"^robot-1\s+running$")
+    )
     # The time in block ticks in the page, between fetches.
     table = page.get_by_test_id("monitor-table")
     for _attempt in range(3):  # a fetch still under way may land meanwhile: then look again
