@@ -318,6 +318,11 @@ def discovery_lines(
     return lines
 
 
+def discovery_report(bridge: Any, target: RosTarget) -> dict[str, Any]:
+    """The robot's discovery report from the running bridge, or offline without one."""
+    return offline_discovery(target) if bridge is None else bridge.ros.discovery(target)
+
+
 def offline_discovery(target: RosTarget, *, listening: bool = False) -> dict[str, Any]:
     """The discovery report of a robot nothing was heard from (the bus is off, or the block is
     newer than the last poll)."""

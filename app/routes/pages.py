@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Form, Query, Request
 from fastapi.responses import RedirectResponse, Response
 
+from app.bus import ros_ingest
 from app.deps import (
     ROLE_RANK,
     PageUser,
@@ -24,6 +25,7 @@ from app.services import (
     protocols as protocol_service,
     results as results_service,
     robots as robot_service,
+    ros_robots,
     sessions as session_service,
     studies as study_service,
     users as user_service,
@@ -111,6 +113,12 @@ def study_page(
                 db, study, now=utcnow(), offline_after_s=settings.robot_offline_after_s
             )
         ],
+        # A ROS 2 robot's topics as its liveliness tokens offer them ("no people topic found").
+        "ros_report": (
+            ros_ingest.discovery_report(getattr(request.app.state, "robot_bridge", None), target)
+            if (target := ros_robots.study_ros_target(study)) is not None
+            else None
+        ),
         "can_write": can_write(user),
     }
     return render(request, "study.html", context, user=user)

@@ -75,10 +75,7 @@ def robot_ros_topics(
     wrong_hash or missing (from the robots' liveliness tokens), a sentence for the
     experimenter (``text``) and the counts received; 404 for a robot without a block."""
     target = ros_robots.ros_target_of(session, robot_id)
-    bridge = getattr(request.app.state, "robot_bridge", None)
-    if bridge is None:
-        return ros_ingest.offline_discovery(target)
-    return bridge.ros.discovery(target)
+    return ros_ingest.discovery_report(getattr(request.app.state, "robot_bridge", None), target)
 
 
 @router.get(

@@ -66,6 +66,11 @@ def _later(rank: tuple[bool, datetime], other: tuple[bool, datetime]) -> bool:
     return rank[1].replace(tzinfo=None) > other[1].replace(tzinfo=None)
 
 
+def study_ros_target(study: Study) -> RosTarget | None:
+    """The study's robot's ROS 2 block (its own protocol, active or not), or None."""
+    return _target_of(study.slug, study.protocol or {})
+
+
 def _target_of(slug: str, protocol: dict) -> RosTarget | None:
     block, robot_id = protocol.get("ros"), protocol.get("robot_id", "robot-1")
     if not isinstance(block, dict) or not isinstance(robot_id, str):

@@ -29,6 +29,7 @@ from app.main import create_app
 from app.models import RobotDeadLetter, RobotSummary, Study, Trial, TrialStatus
 from app.services.protocols import load_template
 from app.services.robot_context import trial_command_context
+from app.services.studies import freeze_protocol
 from hcbench_robot.sim.kinematics import CartonTaskSim, SimResult, SimTask
 from hcbench_ros.config import RosRobot
 from hcbench_wire.clock import utcnow
@@ -119,8 +120,8 @@ def make_ros_study(bus: RosBus, robot_id: str, ros: dict[str, Any]) -> Study:
         study = factories.make_study(
             db, slug=f"ros-{next(_slugs)}", conditions=list(protocol.conditions)
         )
-        study.protocol, study.frozen_at = protocol.document(), utcnow()
-        db.add(study)
+        study.protocol = protocol.document()
+        freeze_protocol(db, study=study, actor=None)
         db.commit()
     bus.bridge.ros.refresh()  # what the periodic poll does within ROS_REFRESH_EVERY_S
     return study

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from markupsafe import escape
 
 from app.bus.ros_ingest import discovery_lines
 from hcbench_ros import keys, messages
@@ -84,7 +85,7 @@ def test_discovery_says_what_is_offered_missing_or_of_another_type(bus: RosBus) 
     with RosSimPublisher(bus.robot_session, offered, robot_id):
         # The tokens exist before the server knows the robot: its liveliness subscriber's
         # history shows them (for the module's first robot; later ones arrive live).
-        make_ros_study(bus, robot_id, expected)
+        study = make_ros_study(bus, robot_id, expected)
         found = wait_until(
             lambda: (
                 (now := lines(bus, robot_id, headers))["people"]["state"] == "wrong_type" and now
@@ -111,6 +112,11 @@ def test_discovery_says_what_is_offered_missing_or_of_another_type(bus: RosBus) 
             "no navigation status topic found (expected "
             f"/robot_1/navigate_through_poses/_action/status as {STATUS})"
         )
+        # The study page's Robots card says the same, line by line.
+        page = bus.client.get(f"/studies/{study.slug}", headers=headers)
+        assert page.status_code == 200, page.text
+        for line in found.values():
+            assert f'data-state="{line["state"]}">{escape(line["text"])}</li>' in page.text
     other_tf.undeclare()
     # The robot went away: its tokens with it.
     gone = wait_until(
