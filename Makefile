@@ -60,7 +60,7 @@ test-tools:
 
 test: $(VENV)/.installed-dev test-tools
 	$(BIN)/ruff check .
-	$(BIN)/pytest -n $(PYTEST_WORKERS)
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --durations=25
 
 lint: $(VENV)/.installed-dev
 	$(BIN)/ruff check .

@@ -32,7 +32,13 @@ from analysis._format import display_name, integer, number, p_value
 from analysis.figures import study_figures
 from analysis.statistics import STATISTICS_SCHEMA
 
-__all__ = ["PLOTLY_BUNDLE", "html_tables", "to_html"]
+__all__ = [
+    "DESCRIPTIVE_SECTIONS",
+    "PLOTLY_BUNDLE",
+    "html_descriptive_tables",
+    "html_tables",
+    "to_html",
+]
 
 PLOTLY_BUNDLE = Path(__file__).resolve().parent / "vendor" / "plotly-cartesian.min.js.gz"
 _FIGURE_CONFIG = {"displaylogo": False, "responsive": True}
@@ -186,8 +192,9 @@ def html_tables(statistics: Mapping[str, Any]) -> dict[str, str]:
         table).
     """
     s = statistics
+    descriptive = html_descriptive_tables(s)
     return {
-        "sample": _html_sample(s),
+        "sample": descriptive["sample"],
         "missing-data": _html_list(s["missing_data"]) + _html_counts(s) + _html_caveats(s),
         "alpha": _html_alpha_short(s),
         "reliability": _html_reliability(s),
@@ -196,11 +203,23 @@ def html_tables(statistics: Mapping[str, Any]) -> dict[str, str]:
         "friedman": _html_friedman(s),
         "posthoc": _html_posthoc(s),
         "mixed-models": _html_mixed_models(s),
-        "table-2": _html_table_2(s),
+        "table-2": descriptive["table-2"],
         "table-3": _html_table_3(s),
         "planning": _html_planning(s),
         "quality": _html_quality(s),
     }
+
+
+#: The sections of :func:`html_tables` that :func:`analysis.statistics.descriptive_statistics`
+#: alone fills (the live page shows them at once after a change, the rest when computed).
+DESCRIPTIVE_SECTIONS = ("sample", "table-2")
+
+
+def html_descriptive_tables(statistics: Mapping[str, Any]) -> dict[str, str]:
+    """The :data:`DESCRIPTIVE_SECTIONS` of :func:`html_tables`, from the keys
+    :func:`analysis.statistics.descriptive_statistics` gives (``sample``, ``conditions``,
+    ``table_2``)."""
+    return {"sample": _html_sample(statistics), "table-2": _html_table_2(statistics)}
 
 
 _SYNTHETIC_BANNER = (

@@ -15,7 +15,13 @@ import pandas as pd
 
 from analysis._checks import require_columns
 
-__all__ = ["factor_scores", "normalize_score", "pivot_factor_scores", "reverse_score"]
+__all__ = [
+    "factor_scores",
+    "normalize_score",
+    "one_response_scores",
+    "pivot_factor_scores",
+    "reverse_score",
+]
 
 ScoreLike = TypeVar("ScoreLike", float, np.ndarray, pd.Series)
 
@@ -184,6 +190,71 @@ def factor_scores(
         per_response = data.drop_duplicates(subset=response)[[response, *carried]]
         scores = scores.merge(per_response, on=response, how="left", validate="many_to_one")
     return scores[[response, *carried, "factor", "score", "score_norm", "n_items"]]
+
+
+def one_response_scores(
+    values: Mapping[str, float | None],
+    item_factors: Mapping[str, str],
+    scale_min: float,
+    scale_max: float,
+    *,
+    reverse_items: Iterable[str] = (),
+) -> dict[str, float | None]:
+    """The factor scores of one response, in plain Python: :func:`factor_scores` of its answers.
+
+    The study server stores these when a response arrives or is corrected (no pandas on the
+    tablet's submit path); the statistics check them against :func:`factor_scores` of the
+    answers (``tests/app/services/test_response_scores.py``). Answers are integers on the
+    server, so the sums are exact and the means equal pandas' to the last bit.
+
+    Parameters
+    ----------
+    values : mapping of str to float or None
+        Item id -> answered value (None or NaN: skipped). Items not in ``item_factors``
+        are not scored.
+    item_factors : mapping of str to str
+        Item id -> factor id.
+    scale_min, scale_max : float
+        Bounds of the response scale.
+    reverse_items : iterable of str
+        Items scored as ``scale_min + scale_max - value``.
+
+    Returns
+    -------
+    dict
+        ``<factor>`` (mean of the answered items) for every factor of ``item_factors`` in
+        order of first appearance, then ``<factor>_norm`` (:func:`normalize_score`); None for
+        a factor without an answered item.
+
+    Examples
+    --------
+    >>> from analysis.scoring import one_response_scores
+    >>> item_factors = {"happy": "warmth", "social": "warmth",
+    ...                 "scary": "discomfort", "strange": "discomfort"}
+    >>> one_response_scores({"happy": 9, "social": 7, "scary": 1, "strange": 2},
+    ...                     item_factors, 1, 9)
+    {'warmth': 8.0, 'discomfort': 1.5, 'warmth_norm': 0.875, 'discomfort_norm': 0.0625}
+    """
+    _check_scale(scale_min, scale_max)
+    reverse = set(reverse_items)
+    sums: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    for factor in item_factors.values():
+        sums.setdefault(factor, 0.0)
+        counts.setdefault(factor, 0)
+    for item, value in values.items():
+        factor = item_factors.get(item)
+        if factor is None or value is None or value != value:  # NaN: skipped
+            continue
+        keyed = scale_min + scale_max - value if item in reverse else value
+        sums[factor] += keyed
+        counts[factor] += 1
+    means = {f: (sums[f] / counts[f] if counts[f] else None) for f in sums}
+    normalised = {
+        f"{f}_norm": None if m is None else normalize_score(m, scale_min, scale_max)
+        for f, m in means.items()
+    }
+    return {**means, **normalised}
 
 
 def pivot_factor_scores(scores: pd.DataFrame, *, response: str = "response_id") -> pd.DataFrame:

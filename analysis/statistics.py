@@ -43,6 +43,7 @@ __all__ = [
     "STATISTICS_SCHEMA",
     "alpha_note",
     "data_quality",
+    "descriptive_statistics",
     "study_statistics",
 ]
 
@@ -230,29 +231,9 @@ def study_statistics(
     check_responses(responses, factors)
     check_trials(trials, factors)
     check_participants(participants)
-
-    order = _condition_order(responses, trials)
-    if condition_order is not None:
-        unlisted = sorted(set(order) - set(condition_order))
-        if unlisted:
-            raise ValueError(f"condition_order leaves out conditions in the data: {unlisted}")
-        order = list(condition_order)
-    kinds = trials.drop_duplicates("condition").set_index("condition")["condition_kind"]
-    robot_conditions = [c for c in order if kinds.get(c) == "robot"]
-    human_conditions = [c for c in order if kinds.get(c) == "human"]
-    as_condition = pd.CategoricalDtype(order)
-
-    scores = responses[["participant", "condition", *raw, *norm]].assign(
-        condition=responses["condition"].astype(as_condition)
-    )
-    completed = trials.loc[
-        trials["status"] == TRIAL_STATUS_COMPLETED,
-        ["participant", "condition", "condition_kind", "scenario", *METRICS, *norm],
-    ]
-    completed = completed.assign(condition=completed["condition"].astype(as_condition))
-    robot_trials = completed[completed["condition_kind"] == "robot"].assign(
-        condition=lambda t: t["condition"].cat.set_categories(robot_conditions)
-    )
+    parts = _Prepared.of(responses, trials, factors, condition_order)
+    order, robot_conditions, human_conditions = parts.order, parts.robot, parts.human
+    scores, completed, robot_trials = parts.scores, parts.completed, parts.robot_trials
     metrics = list(METRICS)
 
     def both(function: Callable[..., pd.DataFrame], **kwargs: Any) -> pd.DataFrame:
@@ -276,12 +257,9 @@ def study_statistics(
             }
             for instrument, item_factors in instrument_factors.items()
         },
-        "n": _counts(answers, responses, trials, participants, completed, robot_trials),
+        "n": _counts(len(answers), responses, trials, participants, completed, robot_trials),
         "missing_data": list(MISSING_DATA_POLICY),
-        "sample": {
-            **stats.demographics(participants),
-            "status": participants["status"].astype(str).value_counts().to_dict(),
-        },
+        "sample": _sample(participants),
         "reliability": reliability_tables,
         "caveats": _caveats(reliability_tables),
         "table_1": _records(
@@ -297,12 +275,7 @@ def study_statistics(
             "wilcoxon": _records(both(stats.posthoc_table, parametric=False)),
         },
         "mixed_models": _mixed_models(scores, robot_trials, norm, metrics),
-        "table_2": _records(
-            _stacked(
-                stats.descriptives(scores, norm, subject="participant"),
-                stats.descriptives(completed, metrics, subject="participant"),
-            )
-        ),
+        "table_2": _records(_table_2(parts, norm)),
         "table_3": _records(
             stats.correlation_table(robot_trials, metrics, norm, unit=table_3_unit)
         ),
@@ -321,9 +294,127 @@ def study_statistics(
     return _json_safe(result)
 
 
+def descriptive_statistics(
+    responses: pd.DataFrame,
+    trials: pd.DataFrame,
+    participants: pd.DataFrame,
+    *,
+    factors: Sequence[str],
+    condition_order: Sequence[str] | None = None,
+    synthetic: bool | None = None,
+) -> dict[str, Any]:
+    """The descriptive part of :func:`study_statistics`, from the scored responses alone.
+
+    What needs no answer and no model fit: the keys ``schema``, ``synthetic``,
+    ``conditions``, ``robot_conditions``, ``human_conditions``, ``factors``, ``metrics``,
+    ``n``, ``sample`` and ``table_2``, each equal to that of :func:`study_statistics` on the
+    same frames (``n["answers"]`` is the sum of the responses' ``n_items``, which is the
+    number of answer rows). The live results page shows these at once after a change, while
+    the rest is computed.
+
+    Parameters
+    ----------
+    responses, trials, participants : pandas.DataFrame
+        As for :func:`study_statistics`.
+    factors : sequence of str
+        The factors (:func:`analysis.frames.factors_of` of the instruments).
+    condition_order, synthetic
+        As for :func:`study_statistics`.
+
+    Returns
+    -------
+    dict
+        JSON-safe, as :func:`study_statistics`.
+    """
+    raw, norm = list(factors), factor_columns(factors, raw=False)
+    check_responses(responses, raw)
+    check_trials(trials, raw)
+    check_participants(participants)
+    parts = _Prepared.of(responses, trials, raw, condition_order)
+    n_answers = int(responses["n_items"].sum())
+    result = {
+        "schema": STATISTICS_SCHEMA,
+        "synthetic": _is_synthetic(synthetic, responses, trials, participants),
+        "conditions": parts.order,
+        "robot_conditions": parts.robot,
+        "human_conditions": parts.human,
+        "factors": raw,
+        "metrics": list(METRICS),
+        "n": _counts(
+            n_answers, responses, trials, participants, parts.completed, parts.robot_trials
+        ),
+        "sample": _sample(participants),
+        "table_2": _records(_table_2(parts, norm)),
+    }
+    return _json_safe(result)
+
+
 # --------------------------------------------------------------------------------------------
 # Parts of the statistics
 # --------------------------------------------------------------------------------------------
+
+
+class _Prepared:
+    """The condition order and the frames every table is computed from."""
+
+    def __init__(
+        self,
+        order: list[str],
+        robot: list[str],
+        human: list[str],
+        scores: pd.DataFrame,
+        completed: pd.DataFrame,
+        robot_trials: pd.DataFrame,
+    ) -> None:
+        self.order, self.robot, self.human = order, robot, human
+        self.scores, self.completed, self.robot_trials = scores, completed, robot_trials
+
+    @classmethod
+    def of(
+        cls,
+        responses: pd.DataFrame,
+        trials: pd.DataFrame,
+        factors: Sequence[str],
+        condition_order: Sequence[str] | None,
+    ) -> _Prepared:
+        raw, norm = list(factors), factor_columns(factors, raw=False)
+        order = _condition_order(responses, trials)
+        if condition_order is not None:
+            unlisted = sorted(set(order) - set(condition_order))
+            if unlisted:
+                raise ValueError(f"condition_order leaves out conditions in the data: {unlisted}")
+            order = list(condition_order)
+        kinds = trials.drop_duplicates("condition").set_index("condition")["condition_kind"]
+        robot_conditions = [c for c in order if kinds.get(c) == "robot"]
+        human_conditions = [c for c in order if kinds.get(c) == "human"]
+        as_condition = pd.CategoricalDtype(order)
+
+        scores = responses[["participant", "condition", *raw, *norm]].assign(
+            condition=responses["condition"].astype(as_condition)
+        )
+        completed = trials.loc[
+            trials["status"] == TRIAL_STATUS_COMPLETED,
+            ["participant", "condition", "condition_kind", "scenario", *METRICS, *norm],
+        ]
+        completed = completed.assign(condition=completed["condition"].astype(as_condition))
+        robot_trials = completed[completed["condition_kind"] == "robot"].assign(
+            condition=lambda t: t["condition"].cat.set_categories(robot_conditions)
+        )
+        return cls(order, robot_conditions, human_conditions, scores, completed, robot_trials)
+
+
+def _table_2(parts: _Prepared, norm: list[str]) -> pd.DataFrame:
+    return _stacked(
+        stats.descriptives(parts.scores, norm, subject="participant"),
+        stats.descriptives(parts.completed, list(METRICS), subject="participant"),
+    )
+
+
+def _sample(participants: pd.DataFrame) -> dict[str, Any]:
+    return {
+        **stats.demographics(participants),
+        "status": participants["status"].astype(str).value_counts().to_dict(),
+    }
 
 
 def _condition_order(responses: pd.DataFrame, trials: pd.DataFrame) -> list[str]:
@@ -386,7 +477,7 @@ def _without(row: Mapping[str, Any], key: str) -> dict[str, Any]:
 
 
 def _counts(
-    answers: pd.DataFrame,
+    n_answers: int,
     responses: pd.DataFrame,
     trials: pd.DataFrame,
     participants: pd.DataFrame,
@@ -396,7 +487,7 @@ def _counts(
     excluded = trials.loc[trials["status"] != TRIAL_STATUS_COMPLETED, "status"]
     return {
         "participants": len(participants),
-        "answers": len(answers),
+        "answers": n_answers,
         "responses": len(responses),
         "trials": len(trials),
         "trials_completed": len(completed),

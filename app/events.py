@@ -31,12 +31,15 @@ RobotCommand = Literal["start", "stop", "abort"]
 
 TELEMETRY_TYPE = "robot.telemetry"
 EVENT_LOG_SIZE = 2000
+SAFE_TYPES_REMEMBERED = 256
 SAFE_FIELD = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
 """What an event's type and id may be: they become `event:` and `id:` lines of an SSE stream,
 where a CR or LF would start a line (a forged frame) of its own."""
 
 
 def is_safe_field(value: object) -> bool:
+    if isinstance(value, str) and len(value) <= 64 and value.isascii() and value.isalnum():
+        return True  # a subset of SAFE_FIELD (an event id's hex digits) without the regex
     return isinstance(value, str) and SAFE_FIELD.fullmatch(value) is not None
 
 
@@ -64,6 +67,24 @@ class Event:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    @classmethod
+    def unchecked(
+        cls,
+        type: str,
+        study: str,
+        data: dict[str, Any],
+        session_id: int | None,
+        at: str,
+        origin: str = "",
+    ) -> Event:
+        """An event with a new id and every other field given, made without the frozen
+        dataclass's ``__init__`` (which sets each field through ``object.__setattr__``): at
+        a third of its cost, for the telemetry relay, which makes one per message."""
+        event = object.__new__(cls)
+        fields = {"type": type, "study": study, "data": data, "session_id": session_id}
+        event.__dict__.update(fields, id=new_event_id(), at=at, origin=origin)
+        return event
+
     def with_origin(self, origin: str) -> Event:
         """A copy made by ``origin``. Every field copied as it is, as ``dataclasses.replace``
         would, at a third of its cost (the hub stamps each telemetry event)."""
@@ -88,29 +109,43 @@ class LocalEventHub:
 
     def __init__(self, origin: str | None = None) -> None:
         self.origin = origin or uuid.uuid4().hex
-        self._listeners: list[Listener] = []
+        # Replaced, never changed, on (un)subscribing: publishing reads it without the lock.
+        self._listeners: tuple[Listener, ...] = ()
         self._lock = threading.Lock()
+        self._safe_types: set[str] = set()
 
     def subscribe(self, listener: Listener) -> Callable[[], None]:
         with self._lock:
-            self._listeners.append(listener)
+            self._listeners = (*self._listeners, listener)
 
         def unsubscribe() -> None:
-            with self._lock, contextlib.suppress(ValueError):
-                self._listeners.remove(listener)
+            with self._lock:
+                listeners = list(self._listeners)
+                with contextlib.suppress(ValueError):
+                    listeners.remove(listener)
+                self._listeners = tuple(listeners)
 
         return unsubscribe
 
+    def _safe_type(self, kind: object) -> bool:
+        """:func:`is_safe_field` for an event's type, remembered: there are a few dozen
+        types, and the telemetry relay publishes thousands of events a second."""
+        if type(kind) is str and kind in self._safe_types:
+            return True
+        if not is_safe_field(kind):
+            return False
+        if len(self._safe_types) < SAFE_TYPES_REMEMBERED:
+            self._safe_types.add(kind)  # type: ignore[arg-type]  # a str: is_safe_field
+        return True
+
     def publish(self, event: Event) -> None:
-        if not (is_safe_field(event.type) and is_safe_field(event.id)):
+        if not (self._safe_type(event.type) and is_safe_field(event.id)):
             # Never handed on: its type or id could not be framed as one SSE event.
             logger.warning("refused an event with an unsafe type or id: %r", event.type[:80])
             return
         if not event.origin:
             event = event.with_origin(self.origin)
-        with self._lock:
-            listeners = list(self._listeners)
-        for listener in listeners:
+        for listener in self._listeners:
             try:
                 listener(event)
             except Exception:  # one broken listener must not stop the others

@@ -16,6 +16,16 @@ models (:func:`app.services.frame_writer.write_synthetic_study`; not timed). The
   part of ``compute s`` the stored figures take out, measured in the same run;
 * ``cached s``: :func:`app.services.results.results_view` while the data are unchanged (the
   data-version fingerprint and a cache hit), what every other view costs;
+* ``first view s`` / ``first view CPU s`` (issue 17, median of 3): with the previous view
+  cached, an answer is corrected through the service (what a new answer changes: the
+  questionnaires only) and the live page's view is asked for at once
+  (:func:`app.services.results.results_view` with ``allow_stale``): wall time and the calling
+  thread's CPU (``time.thread_time``) until it answers with the descriptive part of the new
+  data (counts, sample, Table II, Fig. 3, the metric means; the stored factor scores and the
+  kept trial side) over the previous inference marked updating; the background computation
+  starts after it and is waited out before the next change;
+* ``full CPU s`` (median of 3): :func:`app.services.results.compute_results_view` after such
+  a change, the process's CPU (the whole view, as the background refresh computes it);
 * ``page s``: in Debian's Chromium (when installed), a real ``hcbench serve`` process, from
   navigation start until the page has drawn every table and chart: ``first`` is the first
   load after the server started (it computes the view), ``again`` the median of 3 more;
@@ -24,7 +34,8 @@ models (:func:`app.services.frame_writer.write_synthetic_study`; not timed). The
   with the new numbers (event, debounce, the server computing the new view in the
   background while the page shows the previous one marked "updating", drawing).
 
-Target (issue 7): the results page with 2,000 participants renders in under 2 s.
+Target (issue 7): the results page with 2,000 participants renders in under 2 s. Issue 17: the
+first view after a new answer <= 0.5 s at 2,000 participants.
 """
 
 from __future__ import annotations
@@ -38,16 +49,23 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sqlmodel import Session
+from sqlmodel import Session, select
 
 from analysis.statistics import study_statistics
 from analysis.synthetic import synthetic_study
 from app.db import make_engine, upgrade_database
+from app.errors import Conflict
+from app.models import Answer, Response, Role
+from app.models.questionnaire import CorrectionCreate
 from app.models.study import StudyCreate
+from app.models.user import UserCreate
+from app.services import results
 from app.services.frame_loader import load_study_frames
 from app.services.frame_writer import write_synthetic_study
+from app.services.questionnaires import correct_answer
 from app.services.results import ResultFilters, compute_results_view, results_view
 from app.services.studies import create_study, get_study
+from app.services.users import create_user
 from tests.support.server import running_server, server_env
 
 CHROMIUM = "/usr/bin/chromium"
@@ -62,6 +80,8 @@ CHROMIUM_ARGS = [
 TARGET_PAGE_S = 2.0
 #: Issue 17: the first load after the server started, at 20 participants.
 TARGET_COLD_PAGE_S = 1.0
+#: Issue 17: the first view after a new answer, at 2,000 participants.
+TARGET_FIRST_VIEW_S = 0.5
 SLUG = "bench"
 PASSWORD = "bench-password-0123456789"
 DRAWN = (
@@ -108,6 +128,7 @@ def _one_size(n: int) -> dict[str, Any]:
             )
             results_view(session, record, ResultFilters())  # fill the cache
             cached = _median_s(lambda: results_view(session, record, ResultFilters()))
+            first_wall, first_cpu, full_cpu = _first_view_after_a_change(session, record)
             load_average = os.getloadavg()[0]
         engine.dispose()
         first, again, live = _page_s(data_dir, url, str(study.participants["participant"].iloc[0]))
@@ -120,12 +141,70 @@ def _one_size(n: int) -> dict[str, Any]:
         "load_stored_s": load_stored,
         "load_raw_s": load_raw,
         "cached_s": cached,
+        "first_view_s": first_wall,
+        "first_view_cpu_s": first_cpu,
+        "full_cpu_s": full_cpu,
         "page_first_s": first,
         "page_s": again,
         "live_s": live,
         # The machine is shared: the 1-minute load average as the timings were taken.
         "load_average": round(load_average, 2),
     }
+
+
+def _first_view_after_a_change(
+    session: Session, study: Any, runs: int = 3
+) -> tuple[float, float, float]:
+    """Median wall s and calling-thread CPU s of the live page's first view after an answer
+    is corrected, and median process CPU s of the whole view after such a change."""
+    actor = create_user(
+        session,
+        user_create=UserCreate(
+            username="bench-corrector", role=Role.experimenter, password=PASSWORD
+        ),
+    )
+    results_view(session, study, ResultFilters(), allow_stale=True)  # the previous view
+    responses = session.exec(
+        select(Response).where(Response.study_id == study.id).order_by(Response.id).limit(runs)
+    ).all()
+    walls, cpus, fulls = [], [], []
+    for response in responses:
+        answer = session.exec(select(Answer).where(Answer.response_id == response.id)).first()
+        assert answer is not None
+        try:
+            correct_answer(
+                session,
+                study=study,
+                response=response,
+                correction=CorrectionCreate(item=answer.item, value=1, reason="benchmark"),
+                actor=actor,
+            )
+        except Conflict:  # it is 1 already
+            correct_answer(
+                session,
+                study=study,
+                response=response,
+                correction=CorrectionCreate(item=answer.item, value=2, reason="benchmark"),
+                actor=actor,
+            )
+        started, cpu = time.perf_counter(), time.thread_time()
+        view = results_view(session, study, ResultFilters(), allow_stale=True)
+        cpus.append(time.thread_time() - cpu)
+        walls.append(time.perf_counter() - started)
+        assert view["stale"] and "tables.table-2" not in view["updating"], view["updating"]
+        # The background refresh, waited out so that it does not share the next measurement.
+        while results_view(session, study, ResultFilters(), allow_stale=True)["stale"]:
+            time.sleep(0.1)
+        results.RESULTS_CACHE.clear()  # the trial side stays: only a questionnaire changed
+        started = time.process_time()
+        compute_results_view(session, study, ResultFilters())
+        fulls.append(time.process_time() - started)
+        results_view(session, study, ResultFilters(), allow_stale=True)  # the previous view
+    return (
+        round(statistics.median(walls), 3),
+        round(statistics.median(cpus), 3),
+        round(statistics.median(fulls), 3),
+    )
 
 
 def _median_s(call: Any, runs: int = 3) -> float:
@@ -198,8 +277,9 @@ def _page_s(
 def report(result: dict[str, Any]) -> list[str]:
     lines = [
         "| participants | answers | trials | statistics s | compute s | load stored CPU s "
-        "| load raw CPU s | cached s | page first s | page s (Chromium) | live s | load avg |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| load raw CPU s | cached s | first view s | first view CPU s | full CPU s "
+        "| page first s | page s (Chromium) | live s | load avg |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in result["sizes"]:
         first, again, live = (
@@ -211,6 +291,8 @@ def report(result: dict[str, Any]) -> list[str]:
             f"| {row['participants']:,} | {row['answers']:,} | {row['trials']:,} "
             f"| {row['statistics_s']:.3f} | {row['compute_s']:.3f} "
             f"| {row['load_stored_s']:.3f} | {row['load_raw_s']:.3f} | {row['cached_s']:.4f} "
+            f"| {row['first_view_s']:.3f} | {row['first_view_cpu_s']:.3f} "
+            f"| {row['full_cpu_s']:.3f} "
             f"| {first} | {again} | {live} | {row['load_average']:.1f} |"
         )
     small, large = result["sizes"][0], result["sizes"][-1]
@@ -224,6 +306,13 @@ def report(result: dict[str, Any]) -> list[str]:
         f"loader CPU, stored trial figures / raw rows at {large['participants']:,}: "
         f"{large['load_stored_s'] / large['load_raw_s']:.2f}x "
         f"({large['load_raw_s'] - large['load_stored_s']:.3f} s of CPU saved per view)"
+    )
+    verdict = "meets" if large["first_view_s"] <= TARGET_FIRST_VIEW_S else "MISSES"
+    lines.append(
+        f"first view after a new answer at {large['participants']:,}: "
+        f"{large['first_view_s']:.3f} s ({large['first_view_cpu_s']:.3f} s CPU; {verdict} the "
+        f"<= {TARGET_FIRST_VIEW_S} s target of issue 17); the whole view "
+        f"{large['full_cpu_s']:.3f} s CPU, computed after it in the background"
     )
     if small["page_first_s"] is not None:
         verdict = "meets" if small["page_first_s"] <= TARGET_COLD_PAGE_S else "MISSES"

@@ -450,7 +450,8 @@ def report(result: dict[str, Any]) -> list[str]:
         "| >= 1,000/s |",  # an absolute target: storing is not receiving
         f"| telemetry relayed, flat out (n={result['sizes']['telemetry']}, 250 robots) | "
         f"{raw['per_s']:,}/s | {relayed['per_s']:,}/s to the event hub "
-        f"({relayed['arrived']:,} of {relayed['sent']:,}) | "
+        f"({relayed['arrived']:,} of {relayed['sent']:,}; shed {relayed.get('shed', 0):,}, "
+        f"refused {relayed.get('refused', 0):,}) | "
         f"{_ratio(relayed['per_s'], raw['per_s'])} | >= 0.5x raw |",
         f"| server CPU per telemetry message, flat out | {raw['cpu_us_per_message']} µs | "
         f"{relayed['cpu_us_per_message']} µs | "

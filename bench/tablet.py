@@ -135,10 +135,27 @@ def _start(command: list[str], env: Mapping[str, str], log_dir: Path) -> Running
     return server
 
 
+def _wait_until_idle(pid: int, *, window_s: float = 0.5, timeout_s: float = 120.0) -> None:
+    """Wait until the server has finished starting up: its CPU stays near zero for a window.
+
+    ``hcbench serve`` imports the statistics stack in a thread beside startup (several CPU
+    seconds); measured too early, that import lands on the first runs (c=1) as CPU per
+    submission and as latency.
+    """
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        before = _cpu_seconds(pid)
+        time.sleep(window_s)
+        if _cpu_seconds(pid) - before < 0.05 * window_s:
+            return
+    raise AssertionError(f"server {pid} still busy after {timeout_s} s")
+
+
 @contextlib.contextmanager
 def _serving(command: list[str], env: Mapping[str, str], log_dir: Path) -> Iterator[RunningServer]:
     server = _start(command, env, log_dir)
     try:
+        _wait_until_idle(server.process.pid)
         yield server
     finally:
         stop_server(server)

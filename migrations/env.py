@@ -49,15 +49,30 @@ def run_migrations_online() -> None:
 
 
 def _run(connection) -> None:  # type: ignore[no-untyped-def]
-    # Batch mode lets ALTER TABLE work on SQLite, which cannot alter most constraints in place.
-    context.configure(
-        connection=connection,
-        target_metadata=target_metadata,
-        render_as_batch=True,
-        compare_type=True,
-    )
-    with context.begin_transaction():
-        context.run_migrations()
+    sqlite = connection.dialect.name == "sqlite"
+    if sqlite:
+        # Batch mode rebuilds a SQLite table to alter it (copy, DROP, rename). With foreign
+        # keys enforced, as hcbench's connections are, that DROP deletes every row referencing
+        # the table through ON DELETE CASCADE: rebuilding `studies` would empty the study's
+        # participants, visits and answers. SQLite ignores this pragma inside a transaction,
+        # so it is set (and the connection's implicit transaction ended) before migrating.
+        connection.exec_driver_sql("PRAGMA foreign_keys=OFF")
+        connection.commit()
+    try:
+        # Batch mode lets ALTER TABLE work on SQLite, which cannot alter most constraints in
+        # place.
+        context.configure(
+            connection=connection,
+            target_metadata=target_metadata,
+            render_as_batch=True,
+            compare_type=True,
+        )
+        with context.begin_transaction():
+            context.run_migrations()
+    finally:
+        if sqlite:
+            connection.exec_driver_sql("PRAGMA foreign_keys=ON")
+            connection.commit()
 
 
 if context.is_offline_mode():

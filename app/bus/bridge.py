@@ -192,6 +192,7 @@ class RobotBridge:
             dead_letters=self._queue_dead_letter,
             events_per_robot_hz=settings.robot_telemetry_event_hz,
             shedder=self.shedder,
+            origin=getattr(events, "origin", ""),
         )
         self.assignments = AssignmentResponder(
             engine=engine, keys=self.keys, presence=self.presence, counters=self.counters
@@ -247,7 +248,7 @@ class RobotBridge:
     def _declare(self, session: zenoh.Session) -> None:
         self._declared = [
             session.declare_subscriber(self.keys.every("summary"), self.ingest.on_sample),
-            session.declare_subscriber(self.keys.every("telemetry"), self.telemetry.on_sample),
+            self.telemetry.declare(session),  # a channel and the relay's thread
             session.declare_queryable(self.keys.every("assignment"), self.assignments.on_query),
             # history: the robots already connected when the server (re)starts count at once.
             session.liveliness().declare_subscriber(
@@ -333,6 +334,7 @@ class RobotBridge:
             except Exception:
                 logger.debug("undeclaring %r failed", entity, exc_info=True)
         self._declared = []
+        self.telemetry.join()  # its channel closed with the subscriber: what it holds goes on
         self.ros.stop()  # its summaries go to the writer, stopped next
         self.assignments.close()
         self.writer.stop()

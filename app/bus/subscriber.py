@@ -24,11 +24,11 @@ import logging
 import threading
 import time
 from collections import OrderedDict, deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, NamedTuple
 
 import sqlalchemy as sa
 import zenoh
@@ -81,6 +81,12 @@ HANDOFF_INTERVAL_S = 0.001
 """While events keep coming, the event loop takes them this often (see LoopHandoff)."""
 HANDOFF_MAX_PENDING = 10_000
 """Events waiting for the event loop above which telemetry events are dropped."""
+TELEMETRY_CHANNEL_CAPACITY = 1024
+"""Telemetry samples Zenoh holds for the relay's thread. When they are all waiting, Zenoh's
+receiving thread waits for room (as it waited for a callback before): robots publishing with
+congestion control BLOCK slow down, the others' samples are dropped by Zenoh."""
+TELEMETRY_BATCH_MAX = 256
+"""Samples the relay's thread handles as one batch (only a backlog makes a batch large)."""
 TELEMETRY_KEYS_REMEMBERED = 4096
 """Valid telemetry keys whose robot id the relay remembers (250 robots need 250)."""
 STRANGERS_MAX = 1000
@@ -214,11 +220,16 @@ class LoopHandoff:
         return len(self._pending)
 
     def put(self, event: Event) -> None:
+        self.put_all([event])
+
+    def put_all(self, events: list[Event]) -> None:
+        """Hand over several events, in order, for one lock and at most one wake-up."""
         if self._loop is None:
-            self._publish(event)
+            for event in events:
+                self._publish(event)
             return
         with self._lock:
-            self._pending.append(event)
+            self._pending.extend(events)
             if self._scheduled:
                 return
             self._scheduled = True
@@ -294,6 +305,15 @@ class Presence:
             self._registering.add(robot_id)
             self._strangers.pop(robot_id, None)
             self._heard(robot_id, at, channel)
+
+    def seen_all(self, robot_ids: Iterable[str], at: datetime, channel: str) -> None:
+        """:meth:`seen` for several robots at once (ids already checked), under one lock."""
+        with self._lock:
+            for robot_id in robot_ids:
+                self._registering.add(robot_id)
+                if self._strangers:
+                    self._strangers.pop(robot_id, None)
+                self._heard(robot_id, at, channel)
 
     def noticed(self, robot_id: str, at: datetime, channel: str) -> None:
         """A sign of life that registers nobody; it updates the robot if registered."""
@@ -595,8 +615,9 @@ class LoadShedder:
             self.shedding_since = None
         return self.shedding_since is not None
 
-    def shed_telemetry(self) -> bool:
-        """True when this telemetry message should be dropped unread (and counts it)."""
+    def shed_telemetry(self, count: int = 1) -> bool:
+        """True when these ``count`` telemetry messages (one batch) should be dropped unread
+        (and counts them)."""
         if (
             self.shedding_since is None
             and self._budget.queued <= self.queue_limit
@@ -605,7 +626,7 @@ class LoadShedder:
             return False  # nothing to start: the common case needs no lock (once a message)
         if not self._update():
             return False
-        self._counters.telemetry_shed += 1
+        self._counters.telemetry_shed += count
         return True
 
     def report(self) -> dict[str, Any]:
@@ -814,8 +835,23 @@ def _size(item: Any) -> int:
     return len(item.raw) if isinstance(item, RawMessage | RejectedMessage) else 0
 
 
+class TelemetrySample(NamedTuple):
+    """A telemetry message as the relay takes it (what it reads of a ``zenoh.Sample``)."""
+
+    key_expr: str
+    payload: zenoh.ZBytes
+
+
 class TelemetryRelay:
-    """The Zenoh callback for telemetry: validate, thin per robot, hand to the event loop."""
+    """Telemetry from the bus: validate, thin per robot, hand the events to the event loop.
+
+    Zenoh queues the samples in a channel of its own (:meth:`declare`), so its receiving
+    thread runs no Python and never waits for the interpreter lock; the relay's thread takes
+    what is queued, up to :data:`TELEMETRY_BATCH_MAX` at a time, and handles it as one batch:
+    one clock reading, one presence update, one serializer call, one handover to the loop.
+    Every message is still judged on its own (the same checks in the same order, the same
+    dead letters); a robot sending at 20 Hz waits for nobody, its batch is one message.
+    """
 
     def __init__(
         self,
@@ -827,21 +863,72 @@ class TelemetryRelay:
         dead_letters: Callable[[RejectedMessage], None],
         events_per_robot_hz: float,
         shedder: LoadShedder | None = None,
+        origin: str = "",
     ) -> None:
         self._keys, self._counters, self._presence = keys, counters, presence
         self._shedder = shedder
         self._handoff, self._dead_letters = handoff, dead_letters
         self._min_interval_s = 1.0 / events_per_robot_hz if events_per_robot_hz > 0 else 0.0
+        # The hub's origin, given to the events here: the hub stamps an event without one
+        # with its own, and that copy would be one more object per message.
+        self._origin = origin
         self._last_relayed: dict[str, float] = {}
         self._last_dead_letter: dict[str, float] = {}
         self._robots_by_key: dict[str, str] = {}
         self._decoder = TelemetryDecoder()
+        self._threads: list[threading.Thread] = []
+
+    def declare(self, session: zenoh.Session) -> Any:
+        """Subscribe on the session and start the thread relaying what it receives; the
+        thread ends when the subscriber is undeclared or the session closes."""
+        subscriber = session.declare_subscriber(
+            self._keys.every("telemetry"),
+            zenoh.handlers.FifoChannel(TELEMETRY_CHANNEL_CAPACITY),
+        )
+        thread = threading.Thread(
+            target=self._drain,
+            args=(subscriber.handler,),
+            name="hcbench-bus-telemetry",
+            daemon=True,
+        )
+        thread.start()
+        self._threads = [t for t in self._threads if t.is_alive()] + [thread]
+        return subscriber
+
+    def join(self, timeout_s: float = 5.0) -> None:
+        """Wait for the relay's threads (after their subscribers were undeclared)."""
+        for thread in self._threads:
+            thread.join(timeout_s)
+
+    def _drain(self, channel: Any) -> None:
+        closed = False
+        while not closed:
+            batch: list[Any] = []
+            try:
+                batch.append(channel.recv())  # waits without holding the interpreter lock
+                while len(batch) < TELEMETRY_BATCH_MAX:
+                    sample = channel.try_recv()
+                    if sample is None:
+                        break
+                    batch.append(sample)
+            except zenoh.ZError:  # undeclared, or the session closed: what was taken still goes
+                closed = True
+            try:
+                if batch:
+                    self._relay_batch(batch)
+            except Exception:  # one bad batch must not stop the relay
+                logger.exception("could not relay robot telemetry")
 
     def on_sample(self, sample: zenoh.Sample) -> None:
+        """One sample, as a Zenoh callback (the relay's own subscriber uses :meth:`declare`)."""
         try:
-            self._relay(str(sample.key_expr), sample.payload)
+            self._relay_batch([sample])
         except Exception:  # never raise into Zenoh's thread
             logger.exception("could not relay robot telemetry")
+
+    def _relay(self, key: str, payload: zenoh.ZBytes) -> None:
+        """One message, as a key and a payload."""
+        self._relay_batch([TelemetrySample(key, payload)])
 
     def _robot_id(self, key: str) -> str:
         """The robot of a telemetry key, or MessageRejected; valid keys are remembered (a
@@ -854,48 +941,86 @@ class TelemetryRelay:
             self._robots_by_key[key] = robot_id
         return robot_id
 
-    def _relay(self, key: str, payload: zenoh.ZBytes) -> None:
-        self._counters.telemetry_received += 1
-        if self._shedder is not None and self._shedder.shed_telemetry():
-            # Behind on storing summaries: drop positions unread, but keep a registered robot
-            # online (unread, the message proves nothing: it registers nobody).
-            parsed = self._keys.parse(key)
-            if parsed is not None and parsed.channel == "telemetry":
-                self._presence.noticed(parsed.robot_id, utcnow(), "telemetry")
+    def _relay_batch(self, batch: list[Any]) -> None:
+        """Samples (a ``key_expr`` and a ``payload`` each) in the order they came."""
+        counters = self._counters
+        counters.telemetry_received += len(batch)
+        if self._shedder is not None and self._shedder.shed_telemetry(len(batch)):
+            self._notice_shed(batch)
             return
-        now, size = utcnow(), len(payload)
-        raw = payload.to_bytes()
+        now = utcnow()
+        at, trial_of = now.isoformat(), self._presence.trial_of
+        robots_by_key, fast_event_data = self._robots_by_key, self._decoder.fast_event_data
+        thin, last_relayed, origin = self._min_interval_s, self._last_relayed, self._origin
+        clock = time.monotonic() if thin else 0.0
+        seen: dict[str, None] = {}
+        events: list[Event] = []
+        for sample in batch:
+            key, payload = str(sample.key_expr), sample.payload
+            size, raw = len(payload), payload.to_bytes()
+            # The fast path takes only what every check below would: a remembered (valid)
+            # key, within the size, UTF-8 JSON (not a ROS 2 String), and what the decoder's
+            # fast path takes. Anything else goes through the checks one by one, for the
+            # reason a robot team reads in the dead letter.
+            robot_id = robots_by_key.get(key)
+            data = None
+            if robot_id is not None and size <= TELEMETRY_MAX_BYTES and raw[:1] != b"\x00":
+                try:  # not contextlib.suppress: a context manager per message costs more
+                    data = fast_event_data(raw.decode(), robot_id)
+                except UnicodeDecodeError:
+                    data = None  # not UTF-8: judged below
+            if data is None:
+                judged = self._judge(key, raw, size, now)
+                if judged is None:
+                    continue
+                robot_id, data = judged
+            seen[robot_id] = None
+            if thin:
+                # Thinned after validating (a malformed message is dead-lettered, a valid one
+                # keeps its robot online) but before the event is built.
+                if clock - last_relayed.get(robot_id, -1e9) < thin:
+                    counters.telemetry_thinned += 1
+                    continue
+                last_relayed[robot_id] = clock
+            current = trial_of(robot_id)
+            if current is None:
+                events.append(Event.unchecked(TELEMETRY_TYPE, "", data, None, at, origin))
+                continue
+            if data["trial_id"] is None:
+                data["trial_id"] = current.trial_id
+            events.append(
+                Event.unchecked(TELEMETRY_TYPE, current.study, data, current.session_id, at, origin)
+            )
+        if seen:
+            self._presence.seen_all(seen, now, "telemetry")
+        if events:
+            self._handoff.put_all(events)
+            counters.telemetry_relayed += len(events)
+
+    def _judge(
+        self, key: str, raw: bytes, size: int, now: datetime
+    ) -> tuple[str, dict[str, Any]] | None:
+        """Every check, one by one: the robot and the event data; None once refused."""
         robot_id = None
         try:
             robot_id = self._robot_id(key)
             check_size(size, TELEMETRY_MAX_BYTES)
-            document = self._decoder.document(decode_text(raw), robot_id)
+            return robot_id, self._decoder.event_data(decode_text(raw), robot_id)
         except MessageRejected as exc:
             self._refuse(key, robot_id, exc.reason, raw, size, now)
-            return
-        self._presence.seen(robot_id, now, "telemetry")
-        if self._min_interval_s:
-            # Thinned after validating (a malformed message is dead-lettered, a valid one keeps
-            # its robot online) but before the event's data and the event are built.
-            clock = time.monotonic()
-            if clock - self._last_relayed.get(robot_id, -1e9) < self._min_interval_s:
-                self._counters.telemetry_thinned += 1
-                return
-            self._last_relayed[robot_id] = clock
-        current = self._presence.trial_of(robot_id)
-        data = self._decoder.event_data(document)
-        if data["trial_id"] is None and current is not None:
-            data["trial_id"] = current.trial_id
-        self._handoff.put(
-            Event(
-                type=TELEMETRY_TYPE,
-                study=current.study if current else "",
-                session_id=current.session_id if current else None,
-                data=data,
-                at=now.isoformat(),
-            )
-        )
-        self._counters.telemetry_relayed += 1
+            return None
+
+    def _notice_shed(self, batch: list[Any]) -> None:
+        """Behind on storing summaries: the batch is dropped unread, but a registered robot
+        stays online (unread, a message proves nothing: it registers nobody)."""
+        robots = set()
+        for sample in batch:
+            parsed = self._keys.parse(str(sample.key_expr))
+            if parsed is not None and parsed.channel == "telemetry":
+                robots.add(parsed.robot_id)
+        now = utcnow()
+        for robot_id in robots:
+            self._presence.noticed(robot_id, now, "telemetry")
 
     def _refuse(
         self, key: str, robot_id: str | None, reason: str, raw: bytes, size: int, at: datetime

@@ -1,12 +1,13 @@
-"""Telemetry validated straight into the event's JSON-ready dict: the relay's fast path.
+"""Telemetry validated straight into the event's JSON-ready data: the relay's fast path.
 
 :func:`hcbench_wire.schemas.decode_telemetry` builds a :class:`TelemetryMessage` (five pydantic
-models per message), which the relay then dumps back into a dict for the event: about half
-of the relay's cost per message. :class:`TelemetryDecoder` validates with the same contract,
-compiled from the model's own core schema with every model node turned into a typed dict, so
-the constraints (pattern, lengths, bounds, the timestamp check, unknown fields refused, no
-NaN) are pydantic's, not a second copy of them; and it serializes with that schema, giving
-exactly what ``model_dump(mode="json")`` gives.
+models per message), which the relay would then dump back into a dict for the event.
+:class:`TelemetryDecoder` validates with the same contract, compiled from the model's own core
+schema with every model node turned into a typed dict, so the constraints (pattern, lengths,
+bounds, the timestamp check, unknown fields refused, no NaN) are pydantic's, not a second copy
+of them. The one value that is not JSON as validated, the timestamp, is serialized by
+pydantic's serializer of its own schema as soon as it is validated, so the validator's output
+is already what ``model_dump(mode="json")`` gives: no second pass over the message.
 
 A payload the fast path refuses goes through :func:`decode_telemetry` again, so the reason a
 robot team reads (and the dead letter) is the one the contract's model gives.
@@ -24,6 +25,13 @@ from hcbench_wire.schemas import TelemetryMessage, decode_telemetry
 
 NUL_ESCAPE = "\\u0000"
 """What any JSON-escaped NUL contains: only text containing it needs the exact (slow) check."""
+JSON_NATIVE = frozenset(
+    {"str", "int", "float", "bool", "none", "literal", "list", "nullable", "default"}
+    | {"typed-dict", "typed-dict-field"}
+)
+"""Core schema nodes whose validated value is already what JSON mode serializes it as."""
+SERIALIZED_ON_VALIDATION = frozenset({"datetime"})
+"""Nodes whose value is replaced by its JSON form (pydantic's serializer) once validated."""
 
 
 def _as_typed_dict(schema: Any) -> Any:
@@ -65,34 +73,66 @@ def _as_typed_dict(schema: Any) -> Any:
     )
 
 
+def _json_ready(schema: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a typed-dict core schema whose validated value is its JSON form.
+
+    A datetime (with the function-after validators that check it) is validated as before,
+    then serialized by a :class:`SchemaSerializer` of that very node, in JSON mode. Any node
+    outside :data:`JSON_NATIVE` and :data:`SERIALIZED_ON_VALIDATION` raises ValueError: the
+    fast path would otherwise give something other than ``model_dump(mode="json")``.
+    """
+    kind = schema["type"]
+    inner = schema.get("schema")
+    if kind in SERIALIZED_ON_VALIDATION or (
+        kind == "function-after"
+        and isinstance(inner, dict)
+        and inner["type"] in SERIALIZED_ON_VALIDATION
+    ):
+        to_json = SchemaSerializer(schema).to_python
+        return core_schema.no_info_after_validator_function(
+            lambda value: to_json(value, mode="json"), schema
+        )
+    if kind not in JSON_NATIVE:
+        raise ValueError(f"a {kind!r} schema is not validated into JSON-ready data")
+    ready = dict(schema)
+    if kind == "typed-dict":
+        ready["fields"] = {name: _json_ready(f) for name, f in schema["fields"].items()}
+    elif kind == "list" and "items_schema" in schema:
+        ready["items_schema"] = _json_ready(schema["items_schema"])
+    elif isinstance(inner, dict):
+        ready["schema"] = _json_ready(inner)
+    return ready
+
+
 class TelemetryDecoder:
-    """Validates telemetry payloads against the contract and turns them into event data."""
+    """Validates telemetry payloads against the contract straight into the event's data."""
 
     def __init__(self, model: type[BaseModel] = TelemetryMessage) -> None:
-        schema = _as_typed_dict(model.__pydantic_core_schema__)
         self._model = model
-        self._validator = SchemaValidator(schema)
-        self._serializer = SchemaSerializer(schema)
+        self._validator = SchemaValidator(
+            _json_ready(_as_typed_dict(model.__pydantic_core_schema__))
+        )
 
-    def fast_document(self, text: str, robot_id: str) -> dict[str, Any] | None:
-        """The validated message as a dict, or None when the fast path does not take it."""
+    def fast_event_data(self, text: str, robot_id: str) -> dict[str, Any] | None:
+        """The message's event data (``model_dump(mode="json", exclude={"schema_"})`` of the
+        valid message from the key's robot), or None when the fast path does not take it."""
         if NUL_ESCAPE in text:
             return None
         try:
-            document = self._validator.validate_json(text)
+            data = self._validator.validate_json(text)
         except ValidationError:
             return None
-        return document if document["robot_id"] == robot_id else None
+        if data["robot_id"] != robot_id:
+            return None
+        del data["schema_"]
+        return data
 
-    def document(self, text: str, robot_id: str) -> dict[str, Any]:
-        """The validated message from the key's robot, or MessageRejected with the contract's
-        reason (the model's decoder says why the fast path refused it)."""
-        document = self.fast_document(text, robot_id)
-        if document is None:
+    def event_data(self, text: str, robot_id: str) -> dict[str, Any]:
+        """The event data of the valid message from the key's robot, or MessageRejected with
+        the contract's reason (the model's decoder says why the fast path refused it)."""
+        data = self.fast_event_data(text, robot_id)
+        if data is None:
             # Should the model take what the fast path refused, the model is the contract.
-            document = decode_telemetry(text, robot_id).model_dump()
-        return document
-
-    def event_data(self, document: dict[str, Any]) -> dict[str, Any]:
-        """What ``model_dump(mode="json", exclude={"schema_"})`` of the message gives."""
-        return self._serializer.to_python(document, mode="json", exclude={"schema_"})
+            message = decode_telemetry(text, robot_id)
+            data = message.model_dump(mode="json", exclude={"schema_"})
+        return data

@@ -109,6 +109,25 @@ class AnswerCorrection(SQLModel, table=True):
     corrected_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
 
 
+class ResponseScore(SQLModel, table=True):
+    """What a response's answers alone determine, stored when they are written or corrected
+    (:mod:`app.services.response_scores`): the results page reads these instead of scoring
+    every answer after each change."""
+
+    __tablename__ = "response_scores"
+
+    response_id: int = Field(primary_key=True, foreign_key="responses.id", ondelete="CASCADE")
+    n_items: int = Field(description="answer rows")
+    item_time_s: float | None = Field(
+        default=None, description="sum of the item times; NULL if any is missing"
+    )
+    #: ``<factor>`` and ``<factor>_norm`` of the response's instrument (None: no item answered).
+    scores: dict[str, float | None] = Field(default_factory=dict, sa_type=sa.JSON)
+    #: The newest AnswerCorrection id among its answers that the scores include (0: none);
+    #: a newer one makes the row stale, and the loader scores that response from its answers.
+    corrections_through: int = 0
+
+
 # --- API models ----------------------------------------------------------------------------
 
 

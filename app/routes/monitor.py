@@ -26,14 +26,20 @@ class StudyMonitor(BaseModel):
 
 
 @api.get(
-    "/monitor", summary="Every visit of the study now: block, trial, robot, tablet, last event"
+    "/monitor",
+    summary="Every visit of the study now: block, trial, robot, tablet, last event",
+    response_model=StudyMonitor,
 )
 def get_monitor(
     db: SessionDep, settings: SettingsDep, _user: ViewerUser, study: StudyDep
-) -> StudyMonitor:
+) -> Response:
     now = utcnow()
     rows = study_monitor(db, study, now=now, offline_after_s=settings.robot_offline_after_s)
-    return StudyMonitor(study=study.slug, server_time=now, rows=rows)
+    # Encoded by pydantic in one pass: returned as a model, FastAPI would validate every row
+    # (2,000 at 2,000 visits) against the response model again before encoding it, and the
+    # page re-fetches this after every live event. ``response_model`` keeps the schema.
+    body = StudyMonitor(study=study.slug, server_time=now, rows=rows).model_dump_json()
+    return Response(body, media_type="application/json")
 
 
 @router.get("/studies/{slug}/monitor")

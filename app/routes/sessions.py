@@ -82,7 +82,7 @@ def list_sessions(
     offset: RowOffset = 0,
 ) -> list[SessionState]:
     page = session_service.sessions_page(db, study, limit=limit, offset=offset)
-    states = [session_service.session_state(db, study=study, visit=v) for v in page.items]
+    states = session_service.session_states(db, study=study, visits=page.items)
     return paged(request, response, Page(states, page.total), limit=limit, offset=offset)
 
 

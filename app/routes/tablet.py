@@ -106,7 +106,9 @@ def pair(
 
 @router.get("/state", summary="What the tablet should show now")
 def state(db: SessionDep, tablet: TabletVisitDep) -> dict[str, Any]:
-    return questionnaire_service.tablet_state(db, study=tablet.study, visit=tablet.visit)
+    shown = questionnaire_service.tablet_state(db, study=tablet.study, visit=tablet.visit)
+    tablet_service.commit_seen(db)  # unless a new draft's commit carried it already
+    return shown
 
 
 @router.get("/events", summary="Server-sent events: the tablet state whenever it changes")
@@ -133,6 +135,7 @@ def events(
         with session_scope(engine) as check_db:
             return tablet_service.device_is_paired(check_db, device_id)
 
+    tablet_service.commit_seen(db)
     stream = sse.state_stream(request, hub=hub, wants=redraws_tablet, state=current_state)
     return sse.sse_response(_until_unpaired(stream, still_paired, session_id), request_db=db)
 

@@ -18,6 +18,7 @@ from app.errors import InvalidInput
 from app.models import AuditEvent, Study, User
 from app.models.base import Page
 from app.services.listing import select_page
+from hcbench_wire.clock import utcnow
 
 SYSTEM_ACTOR = "system"
 
@@ -33,6 +34,31 @@ def snapshot(row: SQLModel | None, *, exclude: set[str] | None = None) -> dict[s
     return row.model_dump(mode="json", exclude=(exclude or set()) | {"password_hash"})
 
 
+def _event_fields(
+    actor: User | str | None,
+    action: str,
+    entity_type: str,
+    entity_id: object,
+    study_id: int | None,
+    before: dict[str, Any] | None,
+    after: dict[str, Any] | None,
+) -> dict[str, Any]:
+    if isinstance(actor, User):
+        actor_user_id, label = actor.id, actor_label(actor)
+    else:
+        actor_user_id, label = None, actor or SYSTEM_ACTOR
+    return {
+        "actor_user_id": actor_user_id,
+        "actor": label,
+        "action": action,
+        "entity_type": entity_type,
+        "entity_id": str(entity_id),
+        "study_id": study_id,
+        "before": before,
+        "after": after,
+    }
+
+
 def record_event(
     session: Session,
     *,
@@ -45,22 +71,35 @@ def record_event(
     after: dict[str, Any] | None = None,
 ) -> AuditEvent:
     """Add an audit event to the session; it commits with the change it describes."""
-    if isinstance(actor, User):
-        actor_user_id, label = actor.id, actor_label(actor)
-    else:
-        actor_user_id, label = None, actor or SYSTEM_ACTOR
-    event = AuditEvent(
-        actor_user_id=actor_user_id,
-        actor=label,
-        action=action,
-        entity_type=entity_type,
-        entity_id=str(entity_id),
-        study_id=study_id,
-        before=before,
-        after=after,
-    )
+    fields = _event_fields(actor, action, entity_type, entity_id, study_id, before, after)
+    event = AuditEvent(**fields)
     session.add(event)
     return event
+
+
+_AUDIT_TABLE: sa.Table = AuditEvent.__table__  # type: ignore[assignment]
+_INSERT_EVENT = sa.insert(_AUDIT_TABLE)
+
+
+def insert_event(
+    session: Session,
+    *,
+    actor: User | str | None,
+    action: str,
+    entity_type: str,
+    entity_id: object,
+    study_id: int | None = None,
+    before: dict[str, Any] | None = None,
+    after: dict[str, Any] | None = None,
+) -> None:
+    """Write an audit event at once, in the caller's transaction (it commits with the change).
+
+    The same row as :func:`record_event`, written by a Core insert: no ORM object and no
+    unit-of-work flush. For the hot paths (a tablet submission): the row is written where
+    it is called, so call it once the rows it refers to are written.
+    """
+    fields = _event_fields(actor, action, entity_type, entity_id, study_id, before, after)
+    session.connection().execute(_INSERT_EVENT, {"at": utcnow(), **fields})
 
 
 def list_events(

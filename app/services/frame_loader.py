@@ -50,6 +50,7 @@ from app.models import (
     Study,
     StudySession,
 )
+from app.services import response_scores
 from app.services.protocols import study_protocol
 from app.services.studies import study_conditions
 from app.services.trial_inputs import (
@@ -67,11 +68,13 @@ __all__ = [
     "STATUS_COLUMNS",
     "StudyFrames",
     "StudyInstruments",
+    "TrialSide",
     "answer_frame_columns",
     "empty_reviews",
     "iter_answer_batches",
     "iter_answer_tables",
     "load_study_frames",
+    "load_trial_side",
     "protocol_sha256",
     "study_frames_of_responses",
     "study_instrument_set",
@@ -244,10 +247,16 @@ def _latest_corrections() -> sa.Subquery:
     )
 
 
-def _response_metadata_select(study: Study, first: int, last: int, *extra: Any) -> sa.Select:
+def _response_metadata_select(
+    study: Study, first: int, last: int, *extra: Any, raw_times: bool = False
+) -> sa.Select:
     """Id, participant, visit, block, condition, instrument, the visit's and the participant's
     status and submission time (then ``extra`` columns) of the study's responses with ids in
-    [first, last]."""
+    [first, last]. With ``raw_times`` the time is as the driver gives it (SQLite: text, for
+    :func:`pandas.to_datetime`; the column's type tags each row in Python, slowly)."""
+    submitted_at = (
+        sa.type_coerce(Response.submitted_at, sa.String) if raw_times else Response.submitted_at
+    )
     return (
         sa.select(
             Response.id,
@@ -258,7 +267,7 @@ def _response_metadata_select(study: Study, first: int, last: int, *extra: Any) 
             Response.instrument,
             StudySession.status,
             Participant.status,
-            Response.submitted_at,
+            submitted_at,
             *extra,
         )
         .join(SessionBlock, col(SessionBlock.id) == Response.block_id)
@@ -727,7 +736,13 @@ def responses_of(answers: pd.DataFrame, instruments: StudyInstruments) -> pd.Dat
 
 
 def load_study_frames(
-    session: Session, study: Study, *, with_answers: bool = True, robot_lists: bool = True
+    session: Session,
+    study: Study,
+    *,
+    with_answers: bool = True,
+    robot_lists: bool = True,
+    stored_scores: bool = False,
+    trial_side: TrialSide | None = None,
 ) -> StudyFrames:
     """Every frame of one study, checked against :mod:`analysis.frames`.
 
@@ -737,6 +752,11 @@ def load_study_frames(
     ``near_speed_samples_mps`` are None wherever the summary stored its trial figures, and the
     metrics those lists determine are the stored ones
     (:func:`app.services.trial_inputs.gather_trial_inputs`); every other column is the same.
+    With ``stored_scores`` the responses are the factor scores each stored when its answers
+    were written or corrected (:mod:`app.services.response_scores`) rather than scored from
+    every answer now; with ``with_answers=False`` too, no answer is read at all. A
+    ``trial_side`` (:func:`load_trial_side`, read earlier with the same ``robot_lists``) is
+    used instead of reading it again.
 
     Raises
     ------
@@ -745,6 +765,22 @@ def load_study_frames(
         metric's rule); the message names the trial.
     """
     instruments = study_instrument_set(session, study)
+    if stored_scores:
+        responses = _stored_responses(session, study, instruments)
+        if with_answers:
+            parts = list(iter_answer_batches(session, study, instruments))
+            answers = pd.concat(parts, ignore_index=True)[answer_frame_columns()]
+        else:
+            answers = _answer_frame(session, study, [], _factor_map(instruments), False)
+        return _study_frames(
+            session,
+            study,
+            instruments,
+            answers,
+            responses,
+            robot_lists=robot_lists,
+            trial_side=trial_side,
+        )
 
     # Scored batch by batch, so without the answers the memory is that of the responses only.
     answer_parts, response_parts = [], []
@@ -754,7 +790,68 @@ def load_study_frames(
             answer_parts.append(batch[answer_frame_columns()] if with_answers else batch.iloc[0:0])
     responses = pd.concat(response_parts, ignore_index=True)
     answers = pd.concat(answer_parts, ignore_index=True)[answer_frame_columns()]
-    return _study_frames(session, study, instruments, answers, responses, robot_lists=robot_lists)
+    return _study_frames(
+        session,
+        study,
+        instruments,
+        answers,
+        responses,
+        robot_lists=robot_lists,
+        trial_side=trial_side,
+    )
+
+
+#: The largest row id (PostgreSQL's INTEGER): every response's id is at most this.
+_MAX_ID = 2**31 - 1
+
+
+def _stored_responses(
+    session: Session, study: Study, instruments: StudyInstruments
+) -> pd.DataFrame:
+    """What :func:`responses_of` makes of every answer, from the stored factor scores
+    (:func:`app.services.response_scores.stored_scores`; a response without a current row is
+    scored from its answers now)."""
+    factors = instruments.factors
+    assert study.id is not None
+    scores, unscored = response_scores.stored_scores(session, study.id, factors)
+    if unscored:
+        scores = pd.concat(
+            [scores, response_scores.score_missing(session, unscored, factors)],
+            ignore_index=True,
+        ).sort_values("response_id", kind="stable", ignore_index=True)
+    query = _response_metadata_select(study, 0, _MAX_ID, Response.total_time_s, raw_times=True)
+    names = [
+        "response_id",
+        "participant",
+        "session_id",
+        "block_index",
+        "condition",
+        "instrument",
+        *STATUS_COLUMNS,
+        "submitted_at",
+        "recorded_total_time_s",
+    ]
+    # Core rows, column by column: the ORM's rows and from_records cost half of this read.
+    rows = session.connection().execute(query.order_by(col(Response.id))).all()
+    columns = list(zip(*rows, strict=True)) if rows else [() for _ in names]
+    meta = pd.DataFrame(dict(zip(names, columns, strict=True)))
+    meta["response_id"] = meta["response_id"].astype("int64")
+    meta["recorded_total_time_s"] = meta["recorded_total_time_s"].astype(float)
+    # Responses without answers have no scores, as they have no rows in the answers frame.
+    frame = scores.merge(meta, on="response_id", how="inner", sort=False)
+    if frame.empty:  # the scored path's own empty frame, with its column types
+        empty = _answer_frame(session, study, [], _factor_map(instruments), True)
+        return responses_of(empty, instruments)
+    # Naive UTC text on SQLite (UTCDateTime stores it so), aware datetimes on PostgreSQL.
+    frame["submitted_at"] = pd.to_datetime(
+        frame["submitted_at"], utc=True, format="ISO8601"
+    ).dt.as_unit("us")
+    recorded = frame["recorded_total_time_s"].astype(float)
+    frame["total_time_s"] = recorded.where(recorded.notna(), frame["item_time_s"])
+    for column in ("response_id", "session_id", "block_index"):
+        frame[column] = frame[column].astype("Int64")
+    columns = [*tidy.RESPONSE_COLUMNS, *tidy.factor_columns(instruments.factors), *STATUS_COLUMNS]
+    return frame[columns]
 
 
 def study_frames_of_responses(
@@ -770,6 +867,47 @@ def study_frames_of_responses(
     return _study_frames(session, study, instruments, answers, responses)
 
 
+@dataclass(frozen=True, eq=False)
+class TrialSide:
+    """What :func:`load_study_frames` reads besides the questionnaires: the visits, the
+    participants, the trials with their metrics (not yet their block's factor scores), the
+    robot-alone runs and the protocol's facts. An answer or its correction changes none of
+    it, so the results page keeps it while only questionnaires change
+    (:func:`app.services.results.trial_side_version`). Treat the frames as read-only."""
+
+    trials: pd.DataFrame
+    participants: pd.DataFrame
+    robot_baselines: pd.DataFrame
+    sessions: pd.DataFrame
+    conditions: list[str]
+    condition_kinds: dict[str, str]
+    scenarios: list[str]
+    protocol_sha256: str
+    robot_lists: bool
+
+
+def load_trial_side(session: Session, study: Study, *, robot_lists: bool = True) -> TrialSide:
+    """The :class:`TrialSide` of ``study`` (``robot_lists`` as for :func:`load_study_frames`)."""
+    protocol = study_protocol(study)
+    conditions = study_conditions(session, study)
+    participants = _participants(session, study)
+    sessions = study_visits(session, study)
+    inputs = gather_trial_inputs(
+        session, study, conditions=conditions, sessions=sessions, robot_lists=robot_lists
+    )
+    return TrialSide(
+        trials=trials_with_metrics(study, inputs),
+        participants=participants,
+        robot_baselines=inputs.robot_baselines,
+        sessions=sessions,
+        conditions=[c.code for c in conditions],
+        condition_kinds={c.code: c.kind for c in conditions},
+        scenarios=[s.code for s in protocol.scenarios],
+        protocol_sha256=protocol_sha256(study),
+        robot_lists=robot_lists,
+    )
+
+
 def _study_frames(
     session: Session,
     study: Study,
@@ -778,17 +916,13 @@ def _study_frames(
     responses: pd.DataFrame,
     *,
     robot_lists: bool = True,
+    trial_side: TrialSide | None = None,
 ) -> StudyFrames:
     """The frames of :func:`load_study_frames` around its answers and scored responses."""
-    protocol = study_protocol(study)
-    conditions = study_conditions(session, study)
-    participants = _participants(session, study)
-    sessions = study_visits(session, study)
-    inputs = gather_trial_inputs(
-        session, study, conditions=conditions, sessions=sessions, robot_lists=robot_lists
-    )
-    trials = trials_with_metrics(study, inputs)
-    trials = tidy.trials_with_scores(trials, responses, factors=instruments.factors)
+    if trial_side is None:
+        trial_side = load_trial_side(session, study, robot_lists=robot_lists)
+    trials = tidy.trials_with_scores(trial_side.trials, responses, factors=instruments.factors)
+    participants = trial_side.participants
 
     synthetic = bool(participants["synthetic"].any()) if len(participants) else False
     loaded = StudyFrames(
@@ -796,13 +930,13 @@ def _study_frames(
         responses=responses,
         trials=trials,
         participants=participants,
-        robot_baselines=inputs.robot_baselines,
-        sessions=sessions,
+        robot_baselines=trial_side.robot_baselines,
+        sessions=trial_side.sessions,
         instruments=instruments,
-        conditions=[c.code for c in conditions],
-        condition_kinds={c.code: c.kind for c in conditions},
-        scenarios=[s.code for s in protocol.scenarios],
-        protocol_sha256=protocol_sha256(study),
+        conditions=list(trial_side.conditions),
+        condition_kinds=dict(trial_side.condition_kinds),
+        scenarios=list(trial_side.scenarios),
+        protocol_sha256=trial_side.protocol_sha256,
         synthetic=synthetic,
         reviews=_reviews(session, study),
     )

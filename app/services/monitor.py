@@ -8,10 +8,10 @@ counts them), so the page can re-fetch it after every live event of a busy study
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
-from typing import Literal
+from typing import Any, Literal, NamedTuple
 
 import sqlalchemy as sa
 from pydantic import BaseModel, Field
@@ -124,14 +124,31 @@ class MonitorRow(BaseModel):
     last_event: MonitorEvent | None
 
 
+DONE_TRIAL_STATES = (TrialStatus.completed, TrialStatus.aborted)
+
+
+@dataclass
+class _Trials:
+    """What the monitor shows of a visit's trials (:func:`_note_trials`)."""
+
+    total: int = 0
+    done: int = 0
+    running: sa.Row[Any] | None = None
+    upcoming: sa.Row[Any] | None = None  # the next planned one
+    robot_id: str | None = None  # the first robot the plan names
+
+
 @dataclass
 class _Visit:
-    visit: StudySession
+    # Plain rows of the columns used (attribute access as on the models), not ORM objects:
+    # building ~60,000 ORM objects and their identity map was most of the monitor's time at
+    # 2,000 visits.
+    visit: sa.Row[Any]
     participant: str
-    blocks: list[SessionBlock] = field(default_factory=list)
-    trials: list[Trial] = field(default_factory=list)
-    devices: list[TabletDevice] = field(default_factory=list)
-    drafts: list[QuestionnaireDraft] = field(default_factory=list)
+    blocks: list[sa.Row[Any]] = field(default_factory=list)
+    trials: _Trials = field(default_factory=_Trials)
+    devices: list[sa.Row[Any]] = field(default_factory=list)
+    drafts: list[sa.Row[Any]] = field(default_factory=list)
     answered: set[tuple[int, str]] = field(default_factory=set)  # (block id, instrument key)
     held: set[tuple[str, str]] = field(default_factory=set)  # (kind, client id)
     last_event: MonitorEvent | None = None
@@ -148,8 +165,26 @@ def study_monitor(
     robots = _robots(session, visits.values())
     keys = [load_instrument(use.id, use.version).key for use in study_protocol(study).instruments]
     cutoff = now - timedelta(seconds=offline_after_s)
+    shown = {visit_id: _shown(entry) for visit_id, entry in visits.items()}
+    # When a trial or block started is read for the one of each visit shown, not for all of
+    # them: 34,000 timestamps at 2,000 visits, each converted to an aware datetime.
+    trial_started = _started_at(session, Trial, [s.trial.id for s in shown.values() if s.trial])
+    block_started = _started_at(
+        session, SessionBlock, [s.block.id for s in shown.values() if s.block]
+    )
     return [
-        _row(entry, conditions, robots, keys, now=now, cutoff=cutoff) for entry in visits.values()
+        _row(
+            entry,
+            shown[visit_id],
+            conditions,
+            robots,
+            keys,
+            trial_started=trial_started,
+            block_started=block_started,
+            now=now,
+            cutoff=cutoff,
+        )
+        for visit_id, entry in visits.items()
     ]
 
 
@@ -157,59 +192,143 @@ def study_monitor(
 
 
 def _load_visits(session: Session, study: Study) -> dict[int, _Visit]:
-    rows = session.exec(
-        select(StudySession, Participant.code)
+    # Plain Core statements on the session's connection: through ``session.exec`` even a
+    # select of columns goes through the ORM's loading, half of this function's time.
+    session.flush()
+    rows = _rows(
+        session,
+        sa.select(
+            col(StudySession.id),
+            col(StudySession.status),
+            col(StudySession.created_at),
+            col(StudySession.started_at),
+            col(StudySession.ended_at),
+            col(Participant.code),
+        )
         .join(Participant, col(Participant.id) == col(StudySession.participant_id))
         .where(StudySession.study_id == study.id)
-        .order_by(col(StudySession.created_at), col(StudySession.id))
+        .order_by(col(StudySession.created_at), col(StudySession.id)),
     )
-    visits = {visit.id: _Visit(visit, code) for visit, code in rows if visit.id is not None}
+    visits = {visit.id: _Visit(visit, visit.code) for visit in rows}
     if not visits:
         return visits
     of_study = select(StudySession.id).where(StudySession.study_id == study.id)
-    # Blocks and trials are read as plain rows, not ORM objects: a visit has a dozen of each,
-    # and building 30,000 ORM objects was most of the monitor's time at 2,000 visits.
-    blocks = sa.select(*_columns(SessionBlock)).where(col(SessionBlock.session_id).in_(of_study))
-    for block in session.exec(blocks.order_by(col(SessionBlock.block_index))):
+    blocks = sa.select(
+        col(SessionBlock.id),
+        col(SessionBlock.session_id),
+        col(SessionBlock.block_index),
+        col(SessionBlock.condition_id),
+        col(SessionBlock.status),
+    ).where(col(SessionBlock.session_id).in_(of_study))
+    for block in _rows(session, blocks.order_by(col(SessionBlock.block_index))):
         visits[block.session_id].blocks.append(block)
-    trials = sa.select(*_columns(Trial)).where(col(Trial.session_id).in_(of_study))
-    for trial in session.exec(trials.order_by(col(Trial.position), col(Trial.id))):
-        assert trial.session_id is not None
-        visits[trial.session_id].trials.append(trial)
-    for device in session.exec(
-        select(TabletDevice).where(col(TabletDevice.session_id).in_(of_study))
-    ):
+    _note_trials(session, visits, of_study)
+    devices = sa.select(
+        col(TabletDevice.session_id),
+        col(TabletDevice.token_hash).is_not(None).label("has_token"),
+        col(TabletDevice.unpaired_at),
+        col(TabletDevice.last_seen_at),
+    ).where(col(TabletDevice.session_id).in_(of_study))
+    for device in _rows(session, devices):
         visits[device.session_id].devices.append(device)
     drafts = (
-        select(QuestionnaireDraft, SessionBlock.session_id)
+        sa.select(
+            col(QuestionnaireDraft.block_id),
+            col(QuestionnaireDraft.client_id),
+            col(QuestionnaireDraft.instrument),
+            col(QuestionnaireDraft.answers),
+            col(QuestionnaireDraft.item_order),
+            col(QuestionnaireDraft.updated_at),
+            col(SessionBlock.session_id),
+        )
         .join(SessionBlock, col(SessionBlock.id) == col(QuestionnaireDraft.block_id))
         .where(col(SessionBlock.session_id).in_(of_study))
     )
-    drafts_by_client: dict[tuple[int, str], tuple[QuestionnaireDraft, int]] = {}
-    for draft, session_id in session.exec(drafts):
-        visits[session_id].drafts.append(draft)
-        drafts_by_client[(draft.block_id, draft.client_id)] = (draft, session_id)
-    response_visit: dict[str, int] = {}
-    responses = select(Response.id, Response.session_id, Response.block_id, Response.instrument)
-    for response_id, session_id, block_id, instrument in session.exec(
-        responses.where(Response.study_id == study.id)
+    drafts_by_client: dict[tuple[int, str], sa.Row[Any]] = {}
+    for draft in _rows(session, drafts):
+        visits[draft.session_id].drafts.append(draft)
+        drafts_by_client[(draft.block_id, draft.client_id)] = draft
+    responses = sa.select(
+        col(Response.session_id), col(Response.block_id), col(Response.instrument)
+    )
+    for session_id, block_id, instrument in _rows(
+        session, responses.where(Response.study_id == study.id)
     ):
         if session_id in visits:
             visits[session_id].answered.add((block_id, instrument))
-            response_visit[str(response_id)] = session_id
     _note_held(session, visits, drafts_by_client)
-    _note_last_events(session, study, visits, response_visit)
+    _note_last_events(session, study, visits)
     return visits
 
 
-def _columns(model: type[SessionBlock] | type[Trial]) -> list[sa.Column]:
-    return list(model.__table__.columns)  # type: ignore[attr-defined]
+def _note_trials(session: Session, visits: dict[int, _Visit], of_study: Any) -> None:
+    """Per visit: how many trials and how many done, the running one, the next planned one
+    and the first robot of the plan, reduced by the database (a visit has a dozen trials: the
+    24,000 rows of 2,000 visits were the monitor's largest read)."""
+    mine = col(Trial.session_id).in_(of_study)
+    counts = (
+        sa.select(
+            col(Trial.session_id),
+            sa.func.count().label("total"),
+            sa.func.sum(sa.case((col(Trial.status).in_(DONE_TRIAL_STATES), 1), else_=0)).label(
+                "done"
+            ),
+        )
+        .where(mine)
+        .group_by(col(Trial.session_id))
+    )
+    for row in _rows(session, counts):
+        visits[row.session_id].trials.total = row.total
+        visits[row.session_id].trials.done = int(row.done or 0)
+    in_order = (col(Trial.position), col(Trial.id))
+    first_of_status = (
+        sa.select(
+            col(Trial.id),
+            col(Trial.session_id),
+            col(Trial.block_id),
+            col(Trial.position),
+            col(Trial.kind),
+            col(Trial.scenario),
+            col(Trial.condition_id),
+            col(Trial.status),
+            col(Trial.robot_id),
+            sa.func.row_number()
+            .over(partition_by=(col(Trial.session_id), col(Trial.status)), order_by=in_order)
+            .label("rank"),
+        )
+        .where(mine, col(Trial.status).in_((TrialStatus.running, TrialStatus.planned)))
+        .subquery()
+    )
+    for trial in _rows(session, sa.select(first_of_status).where(first_of_status.c.rank == 1)):
+        summary = visits[trial.session_id].trials
+        if trial.status == TrialStatus.running:
+            summary.running = trial
+        else:
+            summary.upcoming = trial
+    first_robot = (
+        sa.select(
+            col(Trial.session_id),
+            col(Trial.robot_id),
+            sa.func.row_number()
+            .over(partition_by=col(Trial.session_id), order_by=in_order)
+            .label("rank"),
+        )
+        .where(mine, col(Trial.robot_id).is_not(None), col(Trial.robot_id) != "")
+        .subquery()
+    )
+    for row in _rows(session, sa.select(first_robot).where(first_robot.c.rank == 1)):
+        visits[row.session_id].trials.robot_id = row.robot_id
+
+
+def _rows(session: Session, statement: sa.Select[Any]) -> Sequence[sa.Row[Any]]:
+    # Every row at once: iterating the result fetches them one by one, at twice the cost.
+    return session.connection().execute(statement).all()
 
 
 def _note_held(
     session: Session,
     visits: dict[int, _Visit],
-    drafts_by_client: dict[tuple[int, str], tuple[QuestionnaireDraft, int]],
+    drafts_by_client: dict[tuple[int, str], sa.Row[Any]],
 ) -> None:
     """Count what tablets keep undelivered, as :func:`app.services.tablets.held_answers` does.
 
@@ -222,10 +341,10 @@ def _note_held(
     )
     for held, reported_at in session.exec(reports):
         for item in held or []:
-            found = drafts_by_client.get((item.get("block_id"), item.get("client_id")))
-            if found is None or found[1] != item.get("session_id"):
+            draft = drafts_by_client.get((item.get("block_id"), item.get("client_id")))
+            if draft is None or draft.session_id != item.get("session_id"):
                 continue
-            draft, session_id = found
+            session_id = draft.session_id
             if not draft.instrument.startswith(f"{item.get('instrument')}/"):
                 continue
             block = blocks[draft.block_id]
@@ -236,40 +355,96 @@ def _note_held(
             visits[session_id].held.add((str(item.get("kind")), str(item.get("client_id"))))
 
 
-def _note_last_events(
-    session: Session, study: Study, visits: dict[int, _Visit], response_visit: dict[str, int]
-) -> None:
-    """The newest audit event of each visit: of the visit itself, its blocks, trials, responses."""
-    newest_per_entity = (
-        select(func.max(AuditEvent.id))
+def _note_last_events(session: Session, study: Study, visits: dict[int, _Visit]) -> None:
+    """The newest audit event of each visit: of the visit itself, its blocks, trials, responses.
+
+    Found by the database, one row per visit: matched in Python, the newest event of each of
+    the ~45,000 entities of 2,000 visits and their owners were a third of the monitor's time.
+    The newest of an entity is its last id; of a visit, the latest ``at`` (then id) of those.
+    """
+    newest = (
+        sa.select(
+            col(AuditEvent.entity_type),
+            col(AuditEvent.entity_id),
+            func.max(AuditEvent.id).label("event_id"),
+        )
         .where(AuditEvent.study_id == study.id, col(AuditEvent.entity_type).in_(VISIT_ENTITIES))
         .group_by(col(AuditEvent.entity_type), col(AuditEvent.entity_id))
+        .subquery()
     )
-    owner: dict[str, dict[str, int]] = {
-        "session": {str(visit_id): visit_id for visit_id in visits},
-        "block": {str(b.id): b.session_id for e in visits.values() for b in e.blocks},
-        "trial": {
-            str(t.id): t.session_id for e in visits.values() for t in e.trials if t.session_id
-        },
-        "response": response_visit,
-    }
-    newest: dict[int, AuditEvent] = {}
-    for event in session.exec(select(AuditEvent).where(col(AuditEvent.id).in_(newest_per_entity))):
-        visit_id = owner[event.entity_type].get(event.entity_id)
-        if visit_id is None:
-            continue
-        assert event.id is not None
-        current = newest.get(visit_id)
-        if current is None or (event.at, event.id) > (current.at, current.id or 0):
-            newest[visit_id] = event
-    for visit_id, event in newest.items():
-        visits[visit_id].last_event = MonitorEvent(
-            action=event.action, at=event.at, actor=event.actor, source="audit"
+
+    def owned(kind: str, entity_id: Any, visit_id: Any, where: Any) -> sa.Select[Any]:
+        return (
+            sa.select(newest.c.event_id, visit_id.label("visit_id"))
+            .select_from(newest)
+            .join(
+                entity_id.table,
+                sa.and_(
+                    newest.c.entity_type == kind,
+                    newest.c.entity_id == sa.cast(entity_id, sa.String),
+                ),
+            )
+            .where(where)
         )
+
+    of_study = sa.select(col(StudySession.id)).where(StudySession.study_id == study.id)
+    visit, block, trial, response = StudySession, SessionBlock, Trial, Response
+    owners = sa.union_all(
+        owned("session", col(visit.id), col(visit.id), col(visit.study_id) == study.id),
+        owned("block", col(block.id), col(block.session_id), col(block.session_id).in_(of_study)),
+        owned("trial", col(trial.id), col(trial.session_id), col(trial.session_id).in_(of_study)),
+        owned(
+            "response", col(response.id), col(response.session_id), response.study_id == study.id
+        ),
+    ).subquery()
+    ranked = (
+        sa.select(
+            owners.c.visit_id,
+            col(AuditEvent.action),
+            col(AuditEvent.at),
+            col(AuditEvent.actor),
+            sa.func.row_number()
+            .over(
+                partition_by=owners.c.visit_id,
+                order_by=(col(AuditEvent.at).desc(), col(AuditEvent.id).desc()),
+            )
+            .label("rank"),
+        )
+        .join(AuditEvent, col(AuditEvent.id) == owners.c.event_id)
+        .subquery()
+    )
+    latest = sa.select(ranked.c.visit_id, ranked.c.action, ranked.c.at, ranked.c.actor).where(
+        ranked.c.rank == 1
+    )
+    for event in _rows(session, latest):
+        entry = visits.get(event.visit_id)
+        if entry is not None:
+            entry.last_event = MonitorEvent(
+                action=event.action, at=event.at, actor=event.actor, source="audit"
+            )
+
+
+def _started_at(
+    session: Session, model: type[Trial] | type[SessionBlock], ids: list[int]
+) -> dict[int, datetime | None]:
+    if not ids:
+        return {}
+    table = model.__table__  # type: ignore[attr-defined]
+    query = sa.select(table.c.id, table.c.started_at).where(table.c.id.in_(ids))
+    return {row.id: row.started_at for row in _rows(session, query)}
 
 
 def _robots(session: Session, visits: Iterable[_Visit]) -> dict[str, Robot]:
-    ids = {t.robot_id for entry in visits for t in entry.trials if t.robot_id}
+    ids = {
+        robot_id
+        for entry in visits
+        for robot_id in (
+            entry.trials.robot_id,
+            entry.trials.running.robot_id if entry.trials.running else None,
+            entry.trials.upcoming.robot_id if entry.trials.upcoming else None,
+        )
+        if robot_id
+    }
     if not ids:
         return {}
     return {r.robot_id: r for r in session.exec(select(Robot).where(col(Robot.robot_id).in_(ids)))}
@@ -278,32 +453,44 @@ def _robots(session: Session, visits: Iterable[_Visit]) -> dict[str, Robot]:
 # --- one row ---------------------------------------------------------------------------------
 
 
-def _row(
-    entry: _Visit,
-    conditions: dict[int, Condition],
-    robots: dict[str, Robot],
-    instrument_keys: list[str],
-    *,
-    now: datetime,
-    cutoff: datetime,
-) -> MonitorRow:
-    visit = entry.visit
-    assert visit.id is not None
-    ended = visit.status in ENDED_VISIT_STATES
-    running = next((t for t in entry.trials if t.status == TrialStatus.running), None)
-    upcoming = next((t for t in entry.trials if t.status == TrialStatus.planned), None)
+class _Shown(NamedTuple):
+    running: sa.Row[Any] | None
+    trial: sa.Row[Any] | None  # running, else the next planned one; None once the visit ended
+    block: sa.Row[Any] | None
+
+
+def _shown(entry: _Visit) -> _Shown:
+    ended = entry.visit.status in ENDED_VISIT_STATES
+    running, upcoming = entry.trials.running, entry.trials.upcoming
     trial = None if ended else (running or upcoming)
     block = next((b for b in entry.blocks if b.status in OPEN_BLOCK_STATES), None)
     if block is None and trial is not None and trial.block_id is not None:
         block = next((b for b in entry.blocks if b.id == trial.block_id), None)
+    return _Shown(running, trial, block)
+
+
+def _row(
+    entry: _Visit,
+    shown: _Shown,
+    conditions: dict[int, Condition],
+    robots: dict[str, Robot],
+    instrument_keys: list[str],
+    *,
+    trial_started: dict[int, datetime | None],
+    block_started: dict[int, datetime | None],
+    now: datetime,
+    cutoff: datetime,
+) -> MonitorRow:
+    visit = entry.visit
+    running, trial, block = shown
     # A block awaiting its questionnaire is still under way: the questionnaire is part of it.
     under_way = (
         block is not None
         and visit.status == SessionStatus.in_progress
         and block.status in OPEN_BLOCK_STATES
     )
-    block_started = block.started_at if under_way and block is not None else None
-    time_in_block = (now - block_started).total_seconds() if block_started else None
+    started = block_started.get(block.id) if under_way and block is not None else None
+    time_in_block = (now - started).total_seconds() if started else None
     last_event = entry.last_event
     newest_draft = max(entry.drafts, key=lambda d: d.updated_at, default=None)
     if newest_draft is not None and (last_event is None or newest_draft.updated_at > last_event.at):
@@ -317,8 +504,16 @@ def _row(
         created_at=visit.created_at,
         started_at=visit.started_at,
         ended_at=visit.ended_at,
-        block=_block_view(block, conditions, len(entry.blocks)) if block else None,
-        trial=_trial_view(trial, entry.trials, conditions) if trial else None,
+        block=(
+            _block_view(block, block_started.get(block.id), conditions, len(entry.blocks))
+            if block
+            else None
+        ),
+        trial=(
+            _trial_view(trial, trial_started.get(trial.id), entry.trials, conditions)
+            if trial
+            else None
+        ),
         robot=_robot_view(entry, trial, running, robots, cutoff),
         tablet=_tablet_view(entry, instrument_keys),
         time_in_block_s=time_in_block,
@@ -326,7 +521,12 @@ def _row(
     )
 
 
-def _block_view(block: SessionBlock, conditions: dict[int, Condition], total: int) -> MonitorBlock:
+def _block_view(
+    block: sa.Row[Any],
+    started_at: datetime | None,
+    conditions: dict[int, Condition],
+    total: int,
+) -> MonitorBlock:
     condition = conditions[block.condition_id]
     return MonitorBlock(
         index=block.block_index,
@@ -334,17 +534,19 @@ def _block_view(block: SessionBlock, conditions: dict[int, Condition], total: in
         condition=condition.code,
         condition_label=condition.label,
         status=block.status,
-        started_at=block.started_at,
+        started_at=started_at,
         blocks_total=total,
     )
 
 
 def _trial_view(
-    trial: Trial, trials: list[Trial], conditions: dict[int, Condition]
+    trial: sa.Row[Any],
+    started_at: datetime | None,
+    trials: _Trials,
+    conditions: dict[int, Condition],
 ) -> MonitorTrial:
     assert trial.id is not None
     condition = conditions.get(trial.condition_id) if trial.condition_id else None
-    done = (TrialStatus.completed, TrialStatus.aborted)
     return MonitorTrial(
         id=trial.id,
         position=trial.position,
@@ -352,23 +554,21 @@ def _trial_view(
         scenario=trial.scenario,
         condition=condition.code if condition else None,
         status=trial.status,
-        started_at=trial.started_at,
-        trials_done=sum(t.status in done for t in trials),
-        trials_total=len(trials),
+        started_at=started_at,
+        trials_done=trials.done,
+        trials_total=trials.total,
     )
 
 
 def _robot_view(
     entry: _Visit,
-    trial: Trial | None,
-    running: Trial | None,
+    trial: sa.Row[Any] | None,
+    running: sa.Row[Any] | None,
     robots: dict[str, Robot],
     cutoff: datetime,
 ) -> MonitorRobot | None:
     """The robot of the current trial, else the visit's robot (the first one its plan names)."""
-    robot_id = (trial.robot_id if trial else None) or next(
-        (t.robot_id for t in entry.trials if t.robot_id), None
-    )
+    robot_id = (trial.robot_id if trial else None) or entry.trials.robot_id
     if robot_id is None:
         return None
     known = robots.get(robot_id)
@@ -387,7 +587,7 @@ def _robot_view(
 def _tablet_view(entry: _Visit, instrument_keys: list[str]) -> MonitorTablet:
     """What the visit's tablet shows, in the words of the console (tablets.tablet_status)."""
     visit = entry.visit
-    paired = [d for d in entry.devices if d.token_hash and d.unpaired_at is None]
+    paired = [d for d in entry.devices if d.has_token and d.unpaired_at is None]
     seen = [d.last_seen_at for d in paired if d.last_seen_at]
     common = {
         "paired": bool(paired),

@@ -52,11 +52,11 @@ from app.models.questionnaire import (
     ResponseSubmit,
     TabletDevice,
 )
-from app.services import tablets
-from app.services.audit import record_event
+from app.services import response_scores, tablets
+from app.services.audit import insert_event, record_event
 from app.services.listing import select_page
 from app.services.protocols import study_protocol
-from app.services.sessions import record_questionnaire_submitted, session_blocks
+from app.services.sessions import record_questionnaire_submitted
 from app.services.studies import conditions_by_id
 from hcbench_wire.clock import utcnow
 
@@ -71,12 +71,28 @@ class StudyInstrument:
         return self.instrument.key
 
 
+# A frozen study's protocol no longer changes: its instruments are parsed once per process
+# (every tablet state and submission asks), keyed by what identifies the frozen document.
+_FROZEN_INSTRUMENTS: dict[tuple[int | None, int, str], tuple[StudyInstrument, ...]] = {}
+_FROZEN_INSTRUMENTS_MAX = 256
+
+
 def study_instruments(study: Study) -> list[StudyInstrument]:
     """The instruments the study gives after each block, in the protocol's order."""
-    return [
+    key = None
+    if study.frozen_at is not None and study.protocol_hash:
+        key = (study.id, study.version, study.protocol_hash)
+        if (cached := _FROZEN_INSTRUMENTS.get(key)) is not None:
+            return list(cached)
+    instruments = tuple(
         StudyInstrument(use, load_instrument(use.id, use.version))
         for use in study_protocol(study).instruments
-    ]
+    )
+    if key is not None:
+        if len(_FROZEN_INSTRUMENTS) >= _FROZEN_INSTRUMENTS_MAX:
+            _FROZEN_INSTRUMENTS.clear()
+        _FROZEN_INSTRUMENTS[key] = instruments
+    return list(instruments)
 
 
 def item_order(item_ids: list[str], seed: int) -> list[str]:
@@ -89,45 +105,101 @@ def item_order(item_ids: list[str], seed: int) -> list[str]:
 # --- what is due -----------------------------------------------------------------------------
 
 
+class BlockRef(NamedTuple):
+    """What the tablet's state needs of a block: read as plain columns, no ORM object."""
+
+    id: int
+    block_index: int
+    status: str
+
+
+class DraftView(NamedTuple):
+    """What the tablet's state shows of a draft: read as plain columns, no ORM object."""
+
+    client_id: str
+    item_order_seed: int
+    item_order: list[str]
+    answers: dict[str, int]
+    item_times_ms: dict[str, int]
+
+
 @dataclass(frozen=True)
 class DueQuestionnaire:
-    block: SessionBlock
+    block: BlockRef
     instrument: StudyInstrument
-    draft: QuestionnaireDraft
+    draft: DraftView
 
 
-def _answered_instruments(session: Session, block: SessionBlock) -> set[str]:
-    query = select(Response.instrument).where(Response.block_id == block.id)
-    return set(session.exec(query))
+# Built once, with bound parameters: every tablet state runs them, and building a statement
+# costs more than running it.
+_VISIT_BLOCKS = (
+    sa.select(col(SessionBlock.id), col(SessionBlock.block_index), col(SessionBlock.status))
+    .where(col(SessionBlock.session_id) == sa.bindparam("session_id"))
+    .order_by(col(SessionBlock.block_index))
+)
+_ANSWERED_INSTRUMENTS = sa.select(col(Response.instrument)).where(
+    col(Response.block_id) == sa.bindparam("block_id")
+)
+_DRAFT_OF_BLOCK = select(QuestionnaireDraft).where(
+    col(QuestionnaireDraft.block_id) == sa.bindparam("block_id"),
+    col(QuestionnaireDraft.instrument) == sa.bindparam("instrument"),
+)
+_DRAFTS: sa.Table = QuestionnaireDraft.__table__  # type: ignore[assignment]
+_DRAFT_VIEW = sa.select(*(_DRAFTS.c[name] for name in DraftView._fields)).where(
+    _DRAFTS.c.block_id == sa.bindparam("block_id"),
+    _DRAFTS.c.instrument == sa.bindparam("instrument"),
+)
+_INSERT_DRAFT = sa.insert(_DRAFTS)
 
 
-def _draft(session: Session, block: SessionBlock, key: str) -> QuestionnaireDraft | None:
-    query = select(QuestionnaireDraft).where(
-        QuestionnaireDraft.block_id == block.id, QuestionnaireDraft.instrument == key
-    )
-    return session.exec(query).first()
+def _visit_blocks(session: Session, visit: StudySession) -> list[BlockRef]:
+    rows = session.connection().execute(_VISIT_BLOCKS, {"session_id": visit.id})
+    return [BlockRef(*row) for row in rows]
+
+
+def _answered_instruments(session: Session, block: SessionBlock | BlockRef) -> set[str]:
+    """The instruments answered in this block (read by Core: flush pending changes first)."""
+    rows = session.connection().execute(_ANSWERED_INSTRUMENTS, {"block_id": block.id})
+    return set(rows.scalars())
+
+
+def _draft(session: Session, block: SessionBlock | BlockRef, key: str) -> QuestionnaireDraft | None:
+    params = {"block_id": block.id, "instrument": key}
+    return session.exec(_DRAFT_OF_BLOCK, params=params).first()
+
+
+def _draft_view(session: Session, block: SessionBlock | BlockRef, key: str) -> DraftView | None:
+    params = {"block_id": block.id, "instrument": key}
+    row = session.connection().execute(_DRAFT_VIEW, params).first()
+    return None if row is None else DraftView(*row)
 
 
 def _get_or_create_draft(
-    session: Session, block: SessionBlock, instrument: StudyInstrument
-) -> QuestionnaireDraft:
-    existing = _draft(session, block, instrument.key)
+    session: Session, block: SessionBlock | BlockRef, instrument: StudyInstrument
+) -> DraftView:
+    """The block's draft of this instrument, made (and committed) on first demand.
+
+    Core statements, no ORM object: the tablet's state asks at every load.
+    """
+    existing = _draft_view(session, block, instrument.key)
     if existing is not None:
         return existing
     seed = secrets.randbelow(2**31)
-    draft = QuestionnaireDraft(
-        block_id=block.id,
-        instrument=instrument.key,
+    draft = DraftView(
         client_id=str(uuid.uuid4()),
         item_order_seed=seed,
         item_order=item_order([i.id for i in instrument.instrument.items], seed),
+        answers={},
+        item_times_ms={},
     )
-    session.add(draft)
+    now = utcnow()
+    row = {"block_id": block.id, "instrument": instrument.key, "created_at": now, "updated_at": now}
     try:
+        session.connection().execute(_INSERT_DRAFT, {**row, **draft._asdict()})
         session.commit()
     except sa.exc.IntegrityError:  # another tablet asked at the same moment: use its draft
         session.rollback()
-        found = _draft(session, block, instrument.key)
+        found = _draft_view(session, block, instrument.key)
         assert found is not None
         return found
     return draft
@@ -138,14 +210,14 @@ def due_questionnaire(
     *,
     study: Study,
     visit: StudySession,
-    blocks: list[SessionBlock] | None = None,
+    blocks: list[BlockRef] | None = None,
 ) -> DueQuestionnaire | None:
     """The questionnaire the participant should answer now, with its draft (made on demand).
 
     ``blocks`` are the visit's blocks when the caller has read them already.
     """
     instruments = study_instruments(study)
-    for block in session_blocks(session, visit) if blocks is None else blocks:
+    for block in _visit_blocks(session, visit) if blocks is None else blocks:
         if block.status != BlockStatus.awaiting_questionnaire:
             continue
         answered = _answered_instruments(session, block)
@@ -206,7 +278,7 @@ def tablet_state(session: Session, *, study: Study, visit: StudySession) -> dict
     base: dict[str, Any] = {"session_id": visit.id, "visit_status": visit.status}
     if visit.status in ("completed", "aborted"):
         return {**base, "state": "finished"}
-    blocks = session_blocks(session, visit)
+    blocks = _visit_blocks(session, visit)
     due = due_questionnaire(session, study=study, visit=visit, blocks=blocks)
     if due is None:
         return {**base, "state": "waiting"}
@@ -316,9 +388,11 @@ def save_draft(
     if block.status != BlockStatus.awaiting_questionnaire:
         raise Conflict(f"The questionnaire of block {block.block_index + 1} is not open.")
     _check_values(instrument.instrument, draft_in.answers, complete=False)
-    draft = _draft(session, block, instrument.key) or _get_or_create_draft(
-        session, block, instrument
-    )
+    draft = _draft(session, block, instrument.key)
+    if draft is None:  # a state normally made it; made here, then loaded to be changed
+        _get_or_create_draft(session, block, instrument)
+        draft = _draft(session, block, instrument.key)
+        assert draft is not None
     draft.answers = dict(draft_in.answers)
     draft.item_times_ms = {k: v for k, v in draft_in.item_times_ms.items() if k in draft_in.answers}
     draft.updated_at = utcnow()
@@ -494,6 +568,8 @@ _BLOCK_AND_DRAFT = (
 _INSERT_ANSWERS = sa.insert(Answer.__table__)  # type: ignore[arg-type]
 _RESPONSES_TABLE: sa.Table = Response.__table__  # type: ignore[assignment]
 _INSERT_RESPONSE = sa.insert(_RESPONSES_TABLE).returning(_RESPONSES_TABLE.c.id)
+_DRAFTS_TABLE: sa.Table = QuestionnaireDraft.__table__  # type: ignore[assignment]
+_DELETE_DRAFT = sa.delete(_DRAFTS_TABLE).where(_DRAFTS_TABLE.c.id == sa.bindparam("draft_id"))
 
 
 def _response_row(response: Response) -> dict[str, Any]:
@@ -628,8 +704,10 @@ def submit_response(
         ],
     )
     if draft is not None:
-        session.delete(draft)
-    record_event(
+        # Core, as the inserts: a unit-of-work flush would cost more than the rows written.
+        session.connection().execute(_DELETE_DRAFT, {"draft_id": draft.id})
+        session.expunge(draft)
+    insert_event(
         session,
         actor=entered_by or (f"tablet:{device.id}" if device else None),
         action="response.submit",
@@ -653,6 +731,7 @@ def submit_response(
             answered = _answered_instruments(session, block)
         if all(i.key in answered for i in instruments):
             record_questionnaire_submitted(session, study=study, block=block, actor=response.source)
+    response_scores.store(session, response, instrument.instrument, submission.answers)
     session.commit()
     return response, True
 
@@ -700,6 +779,8 @@ def correct_answer(
         before={"item": correction.item, "value": current},
         after={"item": correction.item, "value": correction.value, "reason": correction.reason},
     )
+    session.flush()  # the correction's id: the response's stored scores include it
+    response_scores.rescore(session, [response.id])
     session.commit()
     return row
 

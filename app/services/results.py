@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import sqlalchemy as sa
-from sqlmodel import Session, select
+from sqlmodel import Session, col, select
 
 from app.models import (
     AnswerCorrection,
@@ -29,14 +29,31 @@ from app.models import (
     StudySession,
     Trial,
 )
-from app.services.frame_loader import load_study_frames
-from app.services.statistics import study_data_quality, study_statistics_for
+from app.services.frame_loader import TrialSide, load_study_frames, load_trial_side
+from app.services.statistics import (
+    descriptive_statistics_of_frames,
+    filter_frames,
+    filtered_statistics,
+    study_data_quality,
+)
 from hcbench_wire.clock import utcnow
 
 logger = logging.getLogger(__name__)
 
-#: How long the live page waits for new numbers before it gets the previous ones (stale).
+#: How long the live page waits for new numbers before it gets the previous ones (stale),
+#: when the descriptive part cannot be given fresh at once (``exclude_flagged``).
 STALE_AFTER_S = 1.0
+
+#: Audit actions that change questionnaires only, never a trial, visit or participant: after
+#: them the study's :class:`TrialSide` is still current (:func:`trial_side_version`).
+QUESTIONNAIRE_ONLY_ACTIONS = (
+    "response.submit",
+    "answer.correct",
+    "block.questionnaire_submitted",
+    "tablet.answer",
+    "quality_flag.review",
+    "quality_flag.withdraw",
+)
 
 
 @dataclass(frozen=True)
@@ -56,15 +73,28 @@ def results_view(
     The statistics of a large study take seconds (2,000 participants: about five); every
     viewer of the page, and every reload, would pay that again for the same numbers.
 
-    With ``allow_stale`` (the live page), a change of the data does not make the caller wait:
-    the newest view of an older version comes back at once with ``"stale": true`` while the
-    fresh one is computed in the background, and the page asks again until it is no longer
-    stale. Without a stored view of any version, the view is computed now either way.
+    With ``allow_stale`` (the live page), a change of the data does not make the caller wait
+    for the whole view: the descriptive part of the new data (:func:`descriptive_view`, from
+    stored numbers) comes back at once over the newest view of an older version
+    (:func:`updating_view`: ``"stale": true``, ``updating`` naming what is still old) while the
+    fresh view is computed in the background, and the page asks again until it is no longer
+    stale. Where the descriptive part needs the answers (``exclude_flagged``) the older view
+    comes back whole, after up to :data:`STALE_AFTER_S`. Without a stored view of any version,
+    the view is computed now either way. Every answer has ``updating`` (empty when fresh).
     """
     key = cache_key(session, study, filters)
     if allow_stale and not RESULTS_CACHE.has(key):
         stale = RESULTS_CACHE.newest(key[:-1])
         if stale is not None:
+            # The descriptive part first, before the background computation competes with it
+            # for the interpreter: a few tenths of a second from the stored scores.
+            fresh = (
+                RESULTS_CACHE.get(
+                    (*key, "descriptive"), lambda: descriptive_view(session, study, filters)
+                )
+                if descriptive_available(filters)
+                else None
+            )
             engine, study_id = session.get_bind(), study.id
 
             def compute_in_own_session() -> dict[str, Any]:
@@ -74,12 +104,125 @@ def results_view(
                     return compute_results_view(own, current, filters)
 
             done = RESULTS_CACHE.refresh_in_background(key, compute_in_own_session)
+            if fresh is not None:
+                return updating_view(stale, fresh)
             # A small study is done quickly: better the new numbers a little later than the
             # old ones now and the new ones after another round trip.
             if not done.wait(STALE_AFTER_S):
-                return {**stale, "stale": True}
+                return {**stale, "stale": True, "updating": _parts_of(stale)}
     view = RESULTS_CACHE.get(key, lambda: compute_results_view(session, study, filters))
-    return {**view, "stale": False}
+    return {**view, "stale": False, "updating": []}
+
+
+def _parts_of(view: dict[str, Any]) -> list[str]:
+    """The parts of a view the page draws: ``tables.<section>``, ``figures.<name>``, the
+    quality counts and the caveats (what ``updating`` lists)."""
+    return [
+        *(f"tables.{name}" for name in view["tables"]),
+        *(f"figures.{name}" for name in view["figures"]),
+        "quality_counts",
+        "caveats",
+    ]
+
+
+def descriptive_available(filters: ResultFilters) -> bool:
+    """Whether :func:`descriptive_view` can give these filters' numbers: leaving out
+    flagged questionnaires needs their answers (straight-lining), so not with
+    ``exclude_flagged``."""
+    return not filters.exclude_flagged
+
+
+def descriptive_view(session: Session, study: Study, filters: ResultFilters) -> dict[str, Any]:
+    """The descriptive part of :func:`compute_results_view`, from stored numbers only.
+
+    The factor scores each response stored (:mod:`app.services.response_scores`), the
+    trials with the figures each summary stored, kept while only questionnaires change
+    (:func:`cached_trial_side`): no answer is read and nothing is fitted. Returns ``n``,
+    ``synthetic``, ``generated_at``, ``tables`` (:data:`analysis.html_report.DESCRIPTIVE_SECTIONS`:
+    the sample and Table II) and ``figures`` (``factor_means``, Fig. 3, and
+    ``metric_means``), each equal to those of the full view of the same data.
+    """
+    from analysis.figures import study_figures
+    from analysis.html_report import html_descriptive_tables
+
+    loaded = load_study_frames(
+        session,
+        study,
+        with_answers=False,
+        robot_lists=False,
+        stored_scores=True,
+        trial_side=cached_trial_side(session, study),
+    )
+    frames, _ = filter_frames(
+        loaded, scenario=filters.scenario, include_aborted=filters.include_aborted
+    )
+    descriptive = descriptive_statistics_of_frames(frames)
+    figures = study_figures({**descriptive, "table_3": []})
+    return {
+        "generated_at": utcnow().isoformat(),
+        "synthetic": descriptive["synthetic"],
+        "n": descriptive["n"],
+        "tables": html_descriptive_tables(descriptive),
+        "figures": {name: plain_json(figure.to_dict()) for name, figure in figures.items()},
+    }
+
+
+def updating_view(stale: dict[str, Any], fresh: dict[str, Any]) -> dict[str, Any]:
+    """The live page's first view after a change: the descriptive part of the current data
+    (``fresh``, :func:`descriptive_view`) over the previous full view (``stale``).
+
+    ``stale`` is true and ``updating`` names the table sections and figures still from the
+    previous data (the inference: tests, models, reliability, correlations, data quality),
+    until the full view is computed; ``inference_generated_at`` says when those were.
+    """
+    figures = {
+        name: figure for name, figure in stale["figures"].items() if name not in _FRESH_FIGURES
+    }
+    figures.update(fresh["figures"])
+    tables = {**stale["tables"], **fresh["tables"]}
+    current = {f"tables.{name}" for name in fresh["tables"]}
+    current |= {f"figures.{name}" for name in fresh["figures"]}
+    updating = [
+        part for part in _parts_of({"tables": tables, "figures": figures}) if part not in current
+    ]
+    return {
+        **stale,
+        "generated_at": fresh["generated_at"],
+        "inference_generated_at": stale["generated_at"],
+        "synthetic": fresh["synthetic"],
+        "n": fresh["n"],
+        "tables": tables,
+        "figures": figures,
+        "stale": True,
+        "updating": updating,
+    }
+
+
+#: The figures :func:`descriptive_view` draws (a figure of these absent there has no data).
+_FRESH_FIGURES = ("factor_means", "metric_means")
+
+
+def cached_trial_side(session: Session, study: Study) -> TrialSide:
+    """:func:`app.services.frame_loader.load_trial_side` (``robot_lists=False``), read again
+    only when something but a questionnaire changed (:func:`trial_side_version`)."""
+    database = session.get_bind().url.render_as_string(hide_password=True)
+    key = (database, study.id, trial_side_version(session))
+    return TRIAL_SIDE_CACHE.get(key, lambda: load_trial_side(session, study, robot_lists=False))
+
+
+def trial_side_version(session: Session) -> tuple[Any, ...]:
+    """:func:`data_version` without what only questionnaires change: the newest audit event
+    of any other action, and the newest ids of the tables the trial side reads."""
+    newest_other = (
+        sa.select(AuditEvent.id)
+        .where(sa.not_(col(AuditEvent.action).in_(QUESTIONNAIRE_ONLY_ACTIONS)))
+        .order_by(sa.desc(AuditEvent.id))
+        .limit(1)
+        .scalar_subquery()
+    )
+    tables = (Participant, StudySession, Trial, RobotSummary)
+    newest = [sa.select(sa.func.max(table.id)).scalar_subquery() for table in tables]
+    return tuple(session.exec(select(newest_other, *newest)).one())
 
 
 def cache_key(session: Session, study: Study, *parts: Hashable) -> tuple[Hashable, ...]:
@@ -187,6 +330,9 @@ class ResultsCache:
 
 
 RESULTS_CACHE = ResultsCache(size=32)
+#: The study's :class:`TrialSide` per version of it (:func:`cached_trial_side`); two studies'
+#: worth, each the size of its trials frame.
+TRIAL_SIDE_CACHE = ResultsCache(size=2)
 
 
 def compute_results_view(session: Session, study: Study, filters: ResultFilters) -> dict[str, Any]:
@@ -205,7 +351,9 @@ def compute_results_view(session: Session, study: Study, filters: ResultFilters)
     from analysis.figures import study_figures
     from analysis.html_report import html_tables
 
-    statistics = study_statistics_for(session, study, **asdict(filters))
+    statistics, _ = filtered_statistics(
+        session, study, trial_side=cached_trial_side(session, study), **asdict(filters)
+    )
     figures = {
         name: plain_json(figure.to_dict()) for name, figure in study_figures(statistics).items()
     }

@@ -7,10 +7,12 @@ its questionnaire, ...) raise :class:`Conflict` with the reason and what to do.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import pandas as pd
 import sqlalchemy as sa
+from sqlalchemy.orm.attributes import set_committed_value
 from sqlmodel import Session, col, select
 
 from analysis import design, frames as tidy, rcm
@@ -35,6 +37,7 @@ from app.models import (
     User,
 )
 from app.models.base import Page
+from app.models.questionnaire import TabletStatus
 from app.models.session import (
     BlockPublic,
     BlockTaskTimes,
@@ -49,12 +52,12 @@ from app.models.session import (
     TrialTaskTime,
     TrialUpdate,
 )
-from app.services.audit import record_event
+from app.services.audit import insert_event, record_event
 from app.services.listing import select_page
 from app.services.protocols import study_protocol
 from app.services.robot_summaries import effective_figures
 from app.services.studies import conditions_by_id, freeze_protocol
-from app.services.tablets import tablet_status
+from app.services.tablets import tablet_statuses
 from hcbench_wire.clock import utcnow
 
 OPEN_SESSION_STATES = (SessionStatus.planned, SessionStatus.in_progress, SessionStatus.completed)
@@ -421,14 +424,30 @@ def _block_trials(session: Session, block: SessionBlock) -> list[Trial]:
     return list(session.exec(select(Trial).where(Trial.block_id == block.id)))
 
 
+# Built once, with bound parameters: building a statement costs more than running it.
+_OPEN_BLOCKS_OF_VISIT = (
+    sa.select(sa.func.count())
+    .select_from(SessionBlock)
+    .where(
+        col(SessionBlock.session_id) == sa.bindparam("session_id"),
+        col(SessionBlock.status) != BlockStatus.completed,
+    )
+)
+
+
 def _complete_visit_if_blocks_done(session: Session, study: Study, block: SessionBlock) -> None:
     """Complete the block's visit (and its participant) once every block of it is completed."""
-    visit = session.get(StudySession, block.session_id)
-    assert visit is not None
-    # The visit's blocks are read back from the database: the changed block must be in it.
+    # Counted in the database, so the changed block must be written first (a no-op when the
+    # caller wrote it with Core); counting, not loading, the visit's blocks.
     session.flush()
-    blocks = session_blocks(session, visit)
-    if blocks and all(b.status == BlockStatus.completed for b in blocks):
+    open_blocks = (
+        session.connection()
+        .execute(_OPEN_BLOCKS_OF_VISIT, {"session_id": block.session_id})
+        .scalar_one()
+    )
+    if open_blocks == 0:  # the block itself is one of them: the visit has blocks
+        visit = session.get(StudySession, block.session_id)
+        assert visit is not None
         visit.status = SessionStatus.completed
         visit.ended_at = utcnow()
         participant = session.get(Participant, visit.participant_id)
@@ -789,6 +808,17 @@ def record_questionnaire_submitted(
     return block
 
 
+_BLOCKS_TABLE: sa.Table = SessionBlock.__table__  # type: ignore[assignment]
+_COMPLETE_AWAITING_BLOCK = (
+    sa.update(_BLOCKS_TABLE)
+    .where(
+        _BLOCKS_TABLE.c.id == sa.bindparam("block_id"),
+        _BLOCKS_TABLE.c.status == BlockStatus.awaiting_questionnaire,
+    )
+    .values(status=BlockStatus.completed, completed_at=sa.bindparam("completed_at"))
+)
+
+
 def _complete_awaiting_block(
     session: Session,
     *,
@@ -798,11 +828,24 @@ def _complete_awaiting_block(
     audit_after_extra: dict[str, Any],
     actor: User | str | None,
 ) -> None:
-    """Complete a block that waited for its questionnaire, then its visit if all blocks are done."""
-    block.status = BlockStatus.completed
-    block.completed_at = utcnow()
-    session.add(block)
-    record_event(
+    """Complete a block that waited for its questionnaire, then its visit if all blocks are done.
+
+    One targeted UPDATE (no unit-of-work flush), which also re-checks in the write
+    transaction that the block still waits: a block completed meanwhile by another request
+    is a Conflict, not completed twice.
+    """
+    now = utcnow()
+    updated = session.connection().execute(
+        _COMPLETE_AWAITING_BLOCK, {"block_id": block.id, "completed_at": now}
+    )
+    if updated.rowcount != 1:
+        raise Conflict(
+            f"Block {block.block_index + 1} was completed meanwhile: its questionnaire is not due."
+        )
+    # The row is written: the loaded block says so too, with nothing left for a flush.
+    set_committed_value(block, "status", BlockStatus.completed)
+    set_committed_value(block, "completed_at", now)
+    insert_event(
         session,
         actor=actor,
         action=action,
@@ -886,22 +929,36 @@ def _robot_baseline_means(
     ]
     if not picked:
         return {}
-    frame = pd.DataFrame(
-        {
-            "condition": [conditions[run.condition_id].code for run, _ in picked],
-            "scenario": [run.scenario for run, _ in picked],
-            "duration_s": [float(f["duration_s"]) for _, f in picked],
-            "path_length_m": [float(f["path_length_m"]) for _, f in picked],
-            "valid": [bool(run.valid) for run, _ in picked],
-        },
-        columns=list(tidy.ROBOT_BASELINE_COLUMNS),
+    return dict(
+        _robot_baselines_of(
+            tuple(
+                (
+                    conditions[run.condition_id].code,
+                    run.scenario,
+                    float(f["duration_s"]),
+                    float(f["path_length_m"]),
+                    bool(run.valid),
+                )
+                for run, f in picked
+            )
+        )
     )
+
+
+# rcm.robot_baselines is pure and its pandas groupby costs ~25 ms however few the runs, while
+# the study page asks it again for the same runs on every view: the answer is kept per input
+# (a new run, figure or validity is another input; an input that raises is not kept).
+@functools.lru_cache(maxsize=64)
+def _robot_baselines_of(
+    runs: tuple[tuple[str, str, float, float, bool], ...],
+) -> tuple[tuple[tuple[str, str], Any], ...]:
+    frame = pd.DataFrame(list(runs), columns=list(tidy.ROBOT_BASELINE_COLUMNS))
     table = rcm.robot_baselines(frame)
-    return {
-        (row.condition, row.scenario): row
+    return tuple(
+        ((row.condition, row.scenario), row)
         for row in table.itertuples(index=False)
         if row.n_runs > 0
-    }
+    )
 
 
 def _summary_figures(session: Session, runs: list[Trial]) -> dict[int, dict[str, Any]]:
@@ -1078,13 +1135,73 @@ def next_action(
 
 
 def session_state(session: Session, *, study: Study, visit: StudySession) -> SessionState:
-    participant = session.get(Participant, visit.participant_id)
-    assert participant is not None and visit.id is not None
+    (state,) = session_states(session, study=study, visits=[visit])
+    return state
+
+
+def session_states(
+    session: Session, *, study: Study, visits: list[StudySession]
+) -> list[SessionState]:
+    """The whole states of visits of ``study``, in their order, in the same nine statements
+    for one visit or a page of the sessions listing (it was nine per visit); only a visit
+    with a paired tablet and an open questionnaire, or held answers, reads more."""
+    if not visits:
+        return []
+    ids = [v.id for v in visits]
+    participants = {
+        p.id: p
+        for p in session.exec(
+            select(Participant).where(col(Participant.id).in_({v.participant_id for v in visits}))
+        )
+    }
+    trials_of: dict[int | None, list[Trial]] = {i: [] for i in ids}
+    for trial in session.exec(
+        select(Trial)
+        .where(col(Trial.session_id).in_(ids))
+        .order_by(col(Trial.position), col(Trial.id))
+    ):
+        trials_of[trial.session_id].append(trial)
+    blocks_of: dict[int | None, list[SessionBlock]] = {i: [] for i in ids}
+    for block in session.exec(
+        select(SessionBlock)
+        .where(col(SessionBlock.session_id).in_(ids))
+        .order_by(col(SessionBlock.block_index))
+    ):
+        blocks_of[block.session_id].append(block)
+    every_trial = [t for trials in trials_of.values() for t in trials]
+    markers = _markers_by_trial(session, every_trial)
+    corrected = corrected_time_trials(session, [t.id for t in every_trial if t.id is not None])
     conditions = conditions_by_id(session, study)
-    trials = session_trials(session, visit)
-    blocks = session_blocks(session, visit)
-    markers = _markers_by_trial(session, trials)
-    corrected = corrected_time_trials(session, [t.id for t in trials if t.id is not None])
+    tablets = tablet_statuses(session, visits=visits)
+    return [
+        _session_state(
+            study=study,
+            visit=visit,
+            tablet=tablet,
+            participant=participants[visit.participant_id],
+            trials=trials_of[visit.id],
+            blocks=blocks_of[visit.id],
+            markers=markers,
+            corrected=corrected,
+            conditions=conditions,
+        )
+        for visit, tablet in zip(visits, tablets, strict=True)
+    ]
+
+
+def _session_state(
+    *,
+    study: Study,
+    visit: StudySession,
+    tablet: TabletStatus,
+    participant: Participant,
+    trials: list[Trial],
+    blocks: list[SessionBlock],
+    markers: dict[int, list[MarkerPublic]],
+    corrected: set[int],
+    conditions: dict[int, Condition],
+) -> SessionState:
+    assert visit.id is not None
     gives = _study_gives_questionnaires(study)
     block_views = []
     for block in blocks:
@@ -1129,5 +1246,5 @@ def session_state(session: Session, *, study: Study, visit: StudySession) -> Ses
         blocks=block_views,
         next_action=next_action(visit, trials, blocks, conditions),
         server_time=utcnow(),
-        tablet=tablet_status(session, visit=visit),
+        tablet=tablet,
     )

@@ -19,7 +19,7 @@ from sqlmodel import Session
 
 from app.models import Study
 from app.models.protocol import Protocol
-from app.services.frame_loader import StudyFrames, load_study_frames
+from app.services.frame_loader import StudyFrames, TrialSide, load_study_frames
 from app.services.protocols import study_protocol
 from app.services.study_filters import (
     MIN_SECONDS_PER_ITEM,
@@ -32,6 +32,7 @@ __all__ = [
     "MIN_SECONDS_PER_ITEM",
     "StatisticsFormat",
     "StudyFilters",
+    "descriptive_statistics_of_frames",
     "filter_frames",
     "render_statistics",
     "filtered_statistics",
@@ -124,6 +125,21 @@ def statistics_of_frames(
     return result
 
 
+def descriptive_statistics_of_frames(frames: StudyFrames) -> dict[str, Any]:
+    """:func:`analysis.statistics.descriptive_statistics` of (filtered) frames: the keys of
+    :func:`statistics_of_frames` that need neither the answers nor a model fit."""
+    from analysis.statistics import descriptive_statistics
+
+    return descriptive_statistics(
+        frames.responses,
+        frames.trials,
+        frames.participants,
+        factors=frames.factors,
+        condition_order=_condition_order(frames),
+        synthetic=frames.synthetic,
+    )
+
+
 def _condition_order(frames: StudyFrames) -> list[str]:
     """The protocol's conditions, then any other condition found in the data."""
     seen = pd.concat([frames.responses["condition"], frames.trials["condition"]]).dropna()
@@ -156,18 +172,32 @@ def study_statistics_for(
 
 
 def filtered_statistics(
-    session: Session, study: Study, *, from_raw_rows: bool = False, **filters: Any
+    session: Session,
+    study: Study,
+    *,
+    from_raw_rows: bool = False,
+    trial_side: TrialSide | None = None,
+    **filters: Any,
 ) -> tuple[dict[str, Any], StudyFrames]:
     """The statistics of the filtered frames, and those frames (the report draws their trials).
 
     The one home of a study's statistics document: the API, the report, the CLI and the bundle's
     ``statistics.json`` all come from here, so they cannot differ. The metrics a robot summary
     alone determines are those it stored when it was written; ``from_raw_rows`` recomputes
-    them from its people and speed samples instead (the full recomputation, on demand).
+    them from its people and speed samples instead (the full recomputation, on demand). The
+    same holds for the factor scores each response stored when its answers were written or
+    corrected (:mod:`app.services.response_scores`): ``from_raw_rows`` scores every answer
+    again. A ``trial_side`` read earlier (``robot_lists=False``) is used as it is.
     """
     # The statistics never read the trials' people and speed-sample lists otherwise: decoding
     # them was a third of the first view after a change (docs/benchmarks.md, Results page).
-    loaded = load_study_frames(session, study, robot_lists=from_raw_rows)
+    loaded = load_study_frames(
+        session,
+        study,
+        robot_lists=from_raw_rows,
+        stored_scores=not from_raw_rows,
+        trial_side=None if from_raw_rows else trial_side,
+    )
     frames, account = filter_frames(loaded, **filters)
     # Where the reviewers' reasons for what they excluded are, with every flag's review.
     account["removed"]["excluded_by_review"]["reviews"] = f"/api/studies/{study.slug}/quality-flags"

@@ -11,6 +11,8 @@ from urllib.parse import urlsplit
 
 import segno
 import sqlalchemy as sa
+from sqlalchemy.orm import Session as OrmSession
+from sqlalchemy.orm.attributes import set_committed_value
 from sqlmodel import Session, col, select
 
 from app.errors import Conflict, NotAuthenticated
@@ -202,16 +204,42 @@ def _refuse_unpaired(device: TabletDevice | None) -> None:
         )
 
 
-def _mark_seen(session: Session, device: TabletDevice, *, commit: bool) -> None:
-    """Note when the device was last heard from (at most every LAST_SEEN_RESOLUTION_S)."""
+_DEVICES_TABLE: sa.Table = TabletDevice.__table__  # type: ignore[assignment]
+_MARK_SEEN = (
+    sa.update(_DEVICES_TABLE)
+    .where(_DEVICES_TABLE.c.id == sa.bindparam("device_id"))
+    .values(last_seen_at=sa.bindparam("seen_at"))
+)
+_SEEN_PENDING = "tablet_seen_pending"  # session.info key: (device id, when), written at commit
+
+
+def _mark_seen(session: Session, device: TabletDevice) -> None:
+    """Note when the device was last heard from (at most every LAST_SEEN_RESOLUTION_S).
+
+    Written just before the session's next commit (:func:`_write_pending_seen`) by one Core
+    UPDATE, not through the unit of work (a flush costs more than the row): it rides on the
+    request's own commit and fsync, and is dropped with the request's rollback.
+    """
     now = utcnow()
-    if device.last_seen_at is None or (now - device.last_seen_at).total_seconds() > (
+    if device.last_seen_at is not None and (now - device.last_seen_at).total_seconds() <= (
         LAST_SEEN_RESOLUTION_S
     ):
-        device.last_seen_at = now
-        session.add(device)
-        if commit:
-            session.commit()
+        return
+    set_committed_value(device, "last_seen_at", now)
+    session.info[_SEEN_PENDING] = (device.id, now)
+
+
+@sa.event.listens_for(OrmSession, "before_commit")
+def _write_pending_seen(session: OrmSession) -> None:
+    pending = session.info.pop(_SEEN_PENDING, None)
+    if pending is not None:
+        device_id, seen_at = pending
+        session.connection().execute(_MARK_SEEN, {"device_id": device_id, "seen_at": seen_at})
+
+
+@sa.event.listens_for(OrmSession, "after_rollback")
+def _drop_pending_seen(session: OrmSession) -> None:
+    session.info.pop(_SEEN_PENDING, None)
 
 
 # Built once: every tablet request runs it, and building it costs more than running it.
@@ -224,13 +252,13 @@ _TABLET_VISIT_BY_TOKEN = (
 
 
 def tablet_visit_for_token(
-    session: Session, token: str | None, *, writing: bool
+    session: Session, token: str | None
 ) -> tuple[TabletDevice, StudySession, Study]:
     """The paired device holding this token, its visit and the visit's study, in one query.
 
-    A request that writes (``writing``) leaves the device's "last seen" in the session for
-    the service's own commit: one fsync'd commit per submission, not two. A read commits it
-    here, at once.
+    The device's "last seen" is left for the request's own commit (one fsync'd commit per
+    submission, or per state that makes a draft, not two): a request that may write nothing
+    else commits it with :func:`commit_seen`.
     """
     if not token:
         raise NotAuthenticated(NOT_PAIRED_MESSAGE)
@@ -239,21 +267,32 @@ def tablet_visit_for_token(
     device, visit, study = row if row is not None else (None, None, None)
     _refuse_unpaired(device)
     assert device is not None and visit is not None and study is not None
-    _mark_seen(session, device, commit=not writing)
+    _mark_seen(session, device)
     return device, visit, study
 
 
+def commit_seen(session: Session) -> None:
+    """Commit the device's "last seen" if it is still waiting for a commit (else nothing)."""
+    if _SEEN_PENDING in session.info:
+        session.commit()
+
+
 UNPAIRED_MESSAGE = "This tablet was unpaired; ask the experimenter."
+
+
+_UNPAIRED_AT_BY_TOKEN = sa.select(_DEVICES_TABLE.c.unpaired_at).where(
+    _DEVICES_TABLE.c.token_hash == sa.bindparam("token_hash")
+)
 
 
 def token_is_paired(session: Session, token: str | None) -> bool:
     """Whether this cookie's token opens a visit now (read-only: the page asks before the API)."""
     if not token:
         return False
-    device = session.exec(
-        select(TabletDevice).where(TabletDevice.token_hash == hash_api_token(token))
-    ).first()
-    return device is not None and device.unpaired_at is None
+    # One column by a statement built once: the tablet's page asks at every load.
+    params = {"token_hash": hash_api_token(token)}
+    row = session.connection().execute(_UNPAIRED_AT_BY_TOKEN, params).first()
+    return row is not None and row.unpaired_at is None
 
 
 def device_is_paired(session: Session, device_id: int) -> bool:
@@ -344,17 +383,28 @@ def report_held(session: Session, *, device: TabletDevice, report: HeldReport) -
     return before | {int(item["session_id"]) for item in kept}
 
 
-def held_answers(session: Session, *, visit: StudySession) -> list[HeldAnswersPublic]:
+def _holders(session: Session) -> list[TabletDevice]:
+    """Every tablet that reports answers kept undelivered, newest report first."""
+    return list(
+        session.exec(
+            select(TabletDevice)
+            .where(col(TabletDevice.held_reported_at).is_not(None))
+            .order_by(col(TabletDevice.held_reported_at).desc())
+        )
+    )
+
+
+def held_answers(
+    session: Session, *, visit: StudySession, holders: list[TabletDevice] | None = None
+) -> list[HeldAnswersPublic]:
     """Answers of this visit that a tablet keeps and has not delivered, newest report first.
 
     A report stops counting once its answers have arrived: the response deleted the draft,
-    or (answers in progress) a tablet saved the draft again after the report.
+    or (answers in progress) a tablet saved the draft again after the report. ``holders``:
+    :func:`_holders`, read once for many visits.
     """
-    holders = session.exec(
-        select(TabletDevice)
-        .where(col(TabletDevice.held_reported_at).is_not(None))
-        .order_by(col(TabletDevice.held_reported_at).desc())
-    )
+    if holders is None:
+        holders = _holders(session)
     found: dict[tuple[str, str], HeldAnswersPublic] = {}
     for device in holders:
         assert device.held_reported_at is not None
@@ -477,8 +527,54 @@ def _summary(session: Session, visit: StudySession, paired: bool) -> str:
 
 
 def tablet_status(session: Session, *, visit: StudySession) -> TabletStatus:
-    devices = _devices(session, visit)
+    (status,) = tablet_statuses(session, visits=[visit])
+    return status
+
+
+def tablet_statuses(session: Session, *, visits: list[StudySession]) -> list[TabletStatus]:
+    """:func:`tablet_status` of each visit, in their order: the devices, the newest drafts and
+    the held reports in three statements for all of them (a page of the sessions listing);
+    only a visit with a paired tablet and an open questionnaire reads more."""
+    ids = [v.id for v in visits]
+    devices_of: dict[int | None, list[TabletDevice]] = {i: [] for i in ids}
+    for device in session.exec(
+        select(TabletDevice)
+        .where(col(TabletDevice.session_id).in_(ids))
+        .order_by(col(TabletDevice.id))
+    ):
+        devices_of[device.session_id].append(device)
+    newest_draft: dict[int, QuestionnaireDraft] = {}
+    for draft, session_id in session.exec(
+        select(QuestionnaireDraft, SessionBlock.session_id)
+        .join(SessionBlock, col(SessionBlock.id) == col(QuestionnaireDraft.block_id))
+        .where(col(SessionBlock.session_id).in_(ids))
+        .order_by(col(QuestionnaireDraft.updated_at).desc())
+    ):
+        newest_draft.setdefault(session_id, draft)
+    holders = _holders(session)
     now = utcnow()
+    return [
+        _tablet_status(
+            session,
+            visit=visit,
+            devices=devices_of[visit.id],
+            draft=newest_draft.get(visit.id or 0),
+            holders=holders,
+            now=now,
+        )
+        for visit in visits
+    ]
+
+
+def _tablet_status(
+    session: Session,
+    *,
+    visit: StudySession,
+    devices: list[TabletDevice],
+    draft: QuestionnaireDraft | None,
+    holders: list[TabletDevice],
+    now: datetime,
+) -> TabletStatus:
     paired = [d for d in devices if d.token_hash and d.unpaired_at is None]
     pending = next(
         (
@@ -489,12 +585,6 @@ def tablet_status(session: Session, *, visit: StudySession) -> TabletStatus:
         None,
     )
     progress = None
-    draft = session.exec(
-        select(QuestionnaireDraft)
-        .join(SessionBlock, col(SessionBlock.id) == col(QuestionnaireDraft.block_id))
-        .where(SessionBlock.session_id == visit.id)
-        .order_by(col(QuestionnaireDraft.updated_at).desc())
-    ).first()
     if draft is not None:
         progress = {
             "block_id": draft.block_id,
@@ -512,5 +602,5 @@ def tablet_status(session: Session, *, visit: StudySession) -> TabletStatus:
         pending_code_expires_at=pending.code_expires_at if pending else None,
         progress=progress,
         summary=_summary(session, visit, bool(paired)),
-        held=held_answers(session, visit=visit),
+        held=held_answers(session, visit=visit, holders=holders),
     )

@@ -47,7 +47,14 @@
     const caveats = (view.caveats || []).length;
     if (caveats) parts.push(`${caveats} small-sample caveat${caveats === 1 ? "" : "s"}`);
     const when = new Date(view.generated_at).toLocaleTimeString();
-    return `${parts.join(" · ")} · ${view.stale ? `as of ${when}, updating…` : `updated ${when}`}`;
+    if (!view.stale) return `${parts.join(" · ")} · updated ${when}`;
+    // After a change the counts, Table II and the means are new at once; the tests, models
+    // and reliability are those of the previous data until recomputed (greyed out).
+    const fresh = (view.updating || []).length && view.inference_generated_at;
+    const state = fresh
+      ? `descriptives updated ${when}; tests as of ${new Date(view.inference_generated_at).toLocaleTimeString()}, updating…`
+      : `as of ${when}, updating…`;
+    return `${parts.join(" · ")} · ${state}`;
   }
 
   function drawFigure(node, figure) {
@@ -69,11 +76,19 @@
     // Numbers for other filters than the ones now chosen are as stale as those of older data.
     const stale = Boolean(view.stale) || asked !== filters().toString();
     shown = view;
+    const updating = new Set(view.updating || []);
+    const mark = (node, part) => {
+      if (updating.has(part)) node.dataset.updating = "true"; else delete node.dataset.updating;
+    };
     for (const node of root.querySelectorAll("[data-table]")) {
       const html = view.tables[node.dataset.table];
       if (html !== undefined && node.innerHTML !== html) node.innerHTML = html;
+      mark(node, `tables.${node.dataset.table}`);
     }
-    for (const node of root.querySelectorAll("[data-figure]")) drawFigure(node, view.figures[node.dataset.figure]);
+    for (const node of root.querySelectorAll("[data-figure]")) {
+      drawFigure(node, view.figures[node.dataset.figure]);
+      mark(node, `figures.${node.dataset.figure}`);
+    }
     document.getElementById("results-summary").textContent = summary({ ...view, stale });
     document.getElementById("synthetic-banner").hidden = !view.synthetic;
     root.dataset.updates = String(Number(root.dataset.updates) + 1);
@@ -96,7 +111,8 @@
     try {
       const view = await api("GET", `${base}/results?${params}`);
       render(view, asked);
-      // The previous numbers, shown at once; the new ones are being computed: ask again.
+      // The previous numbers (or, after a change, the new descriptives over the previous
+      // tests), shown at once; the rest is being computed: ask again.
       if (view.stale) setTimeout(load, 1000);
     } catch (error) {
       showError(error);

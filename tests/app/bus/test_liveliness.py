@@ -111,11 +111,15 @@ def test_a_robot_without_a_token_still_counts_by_its_telemetry(
     bus_client: TestClient, raw_session: zenoh.Session, viewer: dict[str, str]
 ) -> None:
     """Robots not yet updated: online while heard from, offline after the silence."""
-    raw_session.put("hcbench/robot/robot-9/telemetry", _telemetry_text("robot-9"))
-    seen = wait_until(
-        lambda: (r := registry(bus_client, viewer).get("robot-9")) and r["online"] and r,
-        what="the robot heard from to show online",
-    )
+
+    def heard_and_online() -> dict | None:
+        # The robot talks as a robot does, again and again: on a loaded machine one listing
+        # can take longer than the offline delay, so a single message could be seen offline.
+        raw_session.put("hcbench/robot/robot-9/telemetry", _telemetry_text("robot-9"))
+        robot = registry(bus_client, viewer).get("robot-9")
+        return robot if robot and robot["online"] else None
+
+    seen = wait_until(heard_and_online, what="the robot heard from to show online")
     assert seen["last_channel"] == "telemetry"
     silent = wait_until(
         lambda: not (r := registry(bus_client, viewer)["robot-9"])["online"] and r,

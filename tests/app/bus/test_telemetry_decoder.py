@@ -40,7 +40,7 @@ def model_outcome(text: str) -> dict[str, Any] | str:
 
 def fast_outcome(text: str) -> dict[str, Any] | str:
     try:
-        return DECODER.event_data(DECODER.document(text, ROBOT))
+        return DECODER.event_data(text, ROBOT)
     except MessageRejected as exc:
         return exc.reason
 
@@ -117,12 +117,12 @@ def mutated_telemetry(draw: st.DrawFn) -> str:
 def test_the_fast_path_takes_and_gives_what_the_model_does(text: str) -> None:
     reference = model_outcome(text)
     assert fast_outcome(text) == reference
-    fast = DECODER.fast_document(text, ROBOT)
+    fast = DECODER.fast_event_data(text, ROBOT)
     if isinstance(reference, str):
         assert fast is None, f"the fast path took what the model refuses ({reference})"
     elif "\\u0000" not in text:
         # Not only the same outcome: the model is never needed for a valid message.
-        assert fast is not None and DECODER.event_data(fast) == reference
+        assert fast is not None and fast == reference
 
 
 def test_a_refused_message_gets_the_models_reason() -> None:

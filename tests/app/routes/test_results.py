@@ -133,7 +133,21 @@ def test_the_live_page_gets_the_previous_view_at_once_while_the_new_one_is_compu
     assert first["stale"] is False  # nothing stored yet: computed now
     factories.enrol(db, demo)
     stale = results_view(db, demo, ResultFilters(), allow_stale=True)
-    assert stale["stale"] is True and stale["n"] == first["n"]  # the previous numbers, at once
+    # At once: the new counts and descriptives over the previous tests, marked as updating.
+    assert stale["stale"] is True
+    assert stale["n"]["participants"] == first["n"]["participants"] + 1
+    assert "tables.table-1" in stale["updating"] and "tables.table-2" not in stale["updating"]
+    assert stale["tables"]["table-1"] == first["tables"]["table-1"]
+    # Leaving out flagged questionnaires needs their answers: the previous view, all of it.
+    flagged = ResultFilters(exclude_flagged=True)
+    results_view(db, demo, flagged)
+    factories.enrol(db, demo)
+    previous = results_view(db, demo, flagged, allow_stale=True)
+    assert (
+        previous["stale"] is True
+        and previous["n"]["participants"] == first["n"]["participants"] + 1
+    )
+    assert "tables.table-2" in previous["updating"]
 
     def refreshed() -> dict | None:
         view = results_view(db, demo, ResultFilters(), allow_stale=True)
@@ -145,9 +159,10 @@ def test_the_live_page_gets_the_previous_view_at_once_while_the_new_one_is_compu
         what="the background refresh",
         interval_s=0.1,
     )
-    assert view["n"]["participants"] == first["n"]["participants"] + 1
+    assert view["n"]["participants"] == first["n"]["participants"] + 2
+    assert view["updating"] == []
     # API clients that do not allow stale numbers always get the current ones.
     factories.enrol(db, demo)
     current = results_view(db, demo, ResultFilters())
     assert current["stale"] is False
-    assert current["n"]["participants"] == first["n"]["participants"] + 2
+    assert current["n"]["participants"] == first["n"]["participants"] + 3

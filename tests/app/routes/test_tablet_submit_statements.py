@@ -18,7 +18,17 @@ import sqlalchemy as sa
 from fastapi.testclient import TestClient
 from sqlmodel import Session, select
 
-from app.models import Answer, AuditEvent, BlockStatus, Response, SessionBlock, TabletDevice
+from app.errors import Conflict
+from app.models import (
+    Answer,
+    AuditEvent,
+    BlockStatus,
+    QuestionnaireDraft,
+    Response,
+    SessionBlock,
+    TabletDevice,
+)
+from app.services import sessions
 from hcbench_wire.clock import utcnow
 from tests import factories
 from tests.support.tablet import TabletClient
@@ -139,3 +149,101 @@ def test_a_refused_submission_commits_nothing(app, tablet, db: Session) -> None:
     assert "missing answers" in refused.json()["detail"]
     assert seen["commits"] == 0 and seen["answer_inserts"] == 0
     assert db.exec(select(Response).where(Response.client_id == body["client_id"])).first() is None
+
+
+def _see_device_long_ago(db: Session, visit) -> tuple[TabletDevice, object]:  # type: ignore[no-untyped-def]
+    device = db.exec(select(TabletDevice).where(TabletDevice.session_id == visit.id)).one()
+    long_ago = utcnow() - timedelta(minutes=5)
+    device.last_seen_at = long_ago
+    db.add(device)
+    db.commit()
+    return device, long_ago
+
+
+def test_the_state_that_makes_the_draft_commits_once_with_the_device_seen(
+    app, tablet, db: Session, visit
+) -> None:  # type: ignore[no-untyped-def]
+    device, long_ago = _see_device_long_ago(db, visit)
+
+    with counted_statements(app.state.engine) as seen:
+        state = tablet.state()
+
+    assert state.status_code == 200, state.text
+    assert state.json()["state"] == "questionnaire"
+    # The new draft and the device's "last seen" in one commit (one fsync), not two.
+    assert seen["commits"] == 1
+    db.expire_all()
+    draft = db.exec(
+        select(QuestionnaireDraft).where(
+            QuestionnaireDraft.block_id == state.json()["questionnaire"]["block_id"]
+        )
+    ).one()
+    assert draft.client_id == state.json()["questionnaire"]["client_id"]
+    seen_at = db.get(TabletDevice, device.id).last_seen_at  # type: ignore[union-attr]
+    assert seen_at is not None and seen_at > long_ago
+
+
+def test_a_state_that_writes_nothing_else_still_commits_the_device_seen(
+    app, tablet, db: Session, visit
+) -> None:  # type: ignore[no-untyped-def]
+    first = tablet.state().json()  # makes the draft
+    device, long_ago = _see_device_long_ago(db, visit)
+
+    with counted_statements(app.state.engine) as seen:
+        again = tablet.state()
+
+    assert again.json()["questionnaire"]["client_id"] == first["questionnaire"]["client_id"]
+    assert seen["commits"] == 1 and seen["kinds"]["INSERT"] == 0
+    db.expire_all()
+    seen_at = db.get(TabletDevice, device.id).last_seen_at  # type: ignore[union-attr]
+    assert seen_at is not None and seen_at > long_ago
+
+
+def test_a_device_seen_lately_makes_a_state_commit_nothing(app, tablet) -> None:  # type: ignore[no-untyped-def]
+    tablet.state()  # makes the draft; the device was seen just now (pairing)
+
+    with counted_statements(app.state.engine) as seen:
+        again = tablet.state()
+
+    assert again.status_code == 200, again.text
+    assert seen["commits"] == 0 and seen["kinds"]["UPDATE"] == 0
+
+
+def test_a_block_completed_meanwhile_refuses_its_completion(db: Session, study, visit) -> None:  # type: ignore[no-untyped-def]
+    # The block as this request read it still waits; another request completed it since.
+    block = factories.first_block(db, visit)
+    assert block.status == BlockStatus.awaiting_questionnaire
+    db.connection().execute(
+        sa.update(SessionBlock).where(SessionBlock.id == block.id).values(status="completed")
+    )
+
+    with pytest.raises(Conflict, match="completed meanwhile"):
+        sessions.record_questionnaire_submitted(db, study=study, block=block, actor="tablet")
+    db.rollback()
+    events = db.exec(
+        select(AuditEvent).where(AuditEvent.action == "block.questionnaire_submitted")
+    ).all()
+    assert events == []
+
+
+def test_the_last_blocks_questionnaire_completes_the_visit(db: Session, study, visit) -> None:  # type: ignore[no-untyped-def]
+    blocks = db.exec(select(SessionBlock).where(SessionBlock.session_id == visit.id)).all()
+    first = factories.first_block(db, visit)
+    for other in blocks:
+        if other.id != first.id:
+            other.status = BlockStatus.completed
+            db.add(other)
+    db.commit()
+
+    sessions.record_questionnaire_submitted(db, study=study, block=first, actor="tablet")
+    db.commit()
+
+    db.expire_all()
+    assert db.get(SessionBlock, first.id).status == BlockStatus.completed  # type: ignore[union-attr]
+    assert db.get(type(visit), visit.id).status == "completed"  # type: ignore[union-attr]
+    actions = [
+        e.action
+        for e in db.exec(select(AuditEvent).order_by(AuditEvent.id)).all()  # type: ignore[arg-type]
+        if e.action in ("block.questionnaire_submitted", "session.complete")
+    ]
+    assert actions == ["block.questionnaire_submitted", "session.complete"]

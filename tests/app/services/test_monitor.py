@@ -249,4 +249,4 @@ def test_the_same_few_queries_for_1_or_30_visits(db: Session, statements: list[s
         factories.started_visit(db, study)
     assert len(study_monitor(db, study, now=utcnow(), offline_after_s=10)) == 30
     assert queries() == one
-    assert one <= 12
+    assert one <= 16
