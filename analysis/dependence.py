@@ -52,6 +52,12 @@ _RIDGE_ALPHAS = tuple(float(a) for a in np.logspace(-3, 3, 25))
 _CALIBRATION_BINS = 10
 
 Interval = Literal["mean", "new participant"]
+CrossValidation = Literal["leave_one_participant_out", "leave_one_study_out"]
+#: The cross-validation schemes, in the order the skill lists them.
+CROSS_VALIDATION: tuple[CrossValidation, ...] = (
+    "leave_one_participant_out",
+    "leave_one_study_out",
+)
 
 
 def training_data_hash(frame: pd.DataFrame, columns: Sequence[str]) -> str:
@@ -211,6 +217,18 @@ class DependenceModel:
         document["artefact_version"] = ARTEFACT_VERSION
         return json.dumps(document, indent=2, allow_nan=False, default=_jsonable)
 
+    @classmethod
+    def from_json(cls, text: str) -> DependenceModel:
+        """The artefact back from :meth:`to_json` (its predictions are the original's)."""
+        document = json.loads(text)
+        version = document.pop("artefact_version", None)
+        if version != ARTEFACT_VERSION:
+            raise ValueError(
+                f"artefact_version {version!r} is not {ARTEFACT_VERSION}; refit the model"
+            )
+        document["coefficients"] = pd.DataFrame.from_records(document["coefficients"])
+        return cls(**document)
+
 
 def _jsonable(value: object) -> object:
     if isinstance(value, np.generic):
@@ -249,6 +267,7 @@ def fit_dependence(
     participant: str = "participant",
     study: str = "study",
     fitted_at: datetime | None = None,
+    cross_validation: Sequence[CrossValidation] = CROSS_VALIDATION,
 ) -> DependenceModel:
     """Fit the dependence function of ``factor`` on ``metrics`` at the block level.
 
@@ -264,6 +283,10 @@ def fit_dependence(
         Metric columns (e.g. ``analysis.rcm.METRICS``); a metric without spread is refused.
     fitted_at : datetime, optional
         The artefact's date (default now, UTC).
+    cross_validation : sequence of str
+        The schemes scored (default both; leave-one-study-out only with >= 2 studies).
+        Leave-one-participant-out refits the mixed model once per participant, which costs
+        most of the time; the demo scores leave-one-study-out only.
 
     Returns
     -------
@@ -313,9 +336,18 @@ def fit_dependence(
         }
     )
     skill = {"mixed": {}, "ridge": {}}
-    schemes = {"leave_one_participant_out": participant_codes}
-    if len(study_names) >= 2:
+    unknown = sorted(set(cross_validation) - set(CROSS_VALIDATION))
+    if unknown:
+        raise ValueError(f"cross_validation must be among {list(CROSS_VALIDATION)}: {unknown}")
+    schemes = {}
+    if "leave_one_participant_out" in cross_validation:
+        schemes["leave_one_participant_out"] = participant_codes
+    if "leave_one_study_out" in cross_validation and len(study_names) >= 2:
         schemes["leave_one_study_out"] = study_codes
+    if not schemes:
+        raise ValueError(
+            "no cross-validation scheme applies: leave-one-study-out needs >= 2 studies"
+        )
     for scheme, groups in schemes.items():
         scores = _cross_validate(x, y, study_codes, participant_codes, groups)
         for model, score in scores.items():

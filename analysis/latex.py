@@ -15,7 +15,7 @@ from typing import Any
 from analysis._format import display_name, integer, number, p_value
 from analysis.statistics import STATISTICS_SCHEMA
 
-__all__ = ["to_latex"]
+__all__ = ["benchmark_to_latex", "to_latex"]
 
 _METRIC_LATEX = {
     "R_extra_r": r"$R^{r}_{extra}$",
@@ -346,3 +346,108 @@ def _df(first: Any, second: Any) -> str:
     if first is None or second is None:
         return "--"
     return f"{int(first)}, {int(second)}"
+
+
+def benchmark_to_latex(comparison: Mapping[str, Any]) -> str:
+    """A benchmark's pooled comparison as two LaTeX ``table`` floats (issue 18).
+
+    Parameters
+    ----------
+    comparison : mapping
+        The document of :func:`app.services.benchmarks.benchmark_comparison`: ``models`` and
+        ``emmeans`` of :func:`analysis.pooled.pooled_mixed_model_table`, ``meta`` of the
+        per-contrast random-effects meta-analyses.
+
+    Returns
+    -------
+    str
+        ``tab:benchmark-pooled`` (per measure: LRT of the condition, studies, participants,
+        each condition's EMM with its 95% CI) and ``tab:benchmark-meta`` (per measure and
+        contrast: k studies, pooled effect and CI, tau^2, I^2, prediction interval), with
+        booktabs rules. Missing values are ``--``.
+    """
+    conditions = [str(c) for c in comparison.get("conditions", [])]
+    synthetic = " Synthetic data." if comparison.get("synthetic") else ""
+    emm: dict[tuple[str, str], Mapping[str, Any]] = {
+        (row["measure"], row["condition"]): row for row in comparison.get("emmeans", [])
+    }
+    pooled_rows: list[list[str] | str] = []
+    for model in comparison.get("models", []):
+        cells = []
+        for condition in conditions:
+            row = emm.get((model["measure"], condition))
+            cells.append(
+                "--"
+                if row is None or row["estimate"] is None
+                else f"{number(row['estimate'], 2)} {_ci(row['ci_low'], row['ci_high'])}"
+            )
+        pooled_rows.append(
+            [
+                _latex_name(model["measure"]),
+                f"{number(model.get('lrt_chi2'), 2)} ({integer(model.get('lrt_df'))})",
+                _latex_p(model.get("lrt_p")),
+                integer(model.get("n_studies")),
+                integer(model.get("n_participants")),
+                *cells,
+            ]
+        )
+    meta_rows: list[list[str] | str] = [
+        [
+            _latex_name(row["measure"]),
+            _latex_escape(f"{row['a']} - {row['b']}"),
+            integer(row.get("studies")),
+            f"{number(row.get('estimate'), 3)} {_ci(row.get('ci_low'), row.get('ci_high'))}",
+            _latex_p(row.get("p")),
+            number(row.get("tau2"), 4),
+            number(row.get("i2"), 1),
+            _ci(row.get("pi_low"), row.get("pi_high")),
+        ]
+        for row in comparison.get("meta", [])
+    ]
+    name = _latex_escape(comparison.get("name") or comparison.get("benchmark") or "")
+    return "\n".join(
+        [
+            "% hcbench benchmark comparison; needs \\usepackage{booktabs}",
+            _latex_table(
+                caption=f"Benchmark {name}: pooled linear mixed models, condition fixed, "
+                "random intercepts per study and per participant within study "
+                r"(\texttt{lme4}: \texttt{y \textasciitilde{} condition + "
+                r"(1 | study/participant)}). "
+                r"Likelihood-ratio test of the condition ($\chi^2$ (df), ML fits) and estimated "
+                r"marginal means with 95\% CI (REML fit, normal quantile)." + synthetic,
+                label="tab:benchmark-pooled",
+                header=[
+                    "Metric",
+                    r"$\chi^2$ (df)",
+                    "$p$",
+                    "studies",
+                    "$n$",
+                    *map(_latex_escape, conditions),
+                ],
+                align="lrrrr" + "r" * len(conditions),
+                rows=pooled_rows,
+            ),
+            _latex_table(
+                caption="Per-study paired differences of each pair of conditions pooled by a "
+                r"random-effects meta-analysis: pooled effect with 95\% CI, between-study "
+                r"variance $\tau^2$, $I^2$ (\%) and the 95\% prediction interval of a new "
+                "study's effect ("
+                + _latex_escape(str(comparison.get("method", "REML")))
+                + ")."
+                + synthetic,
+                label="tab:benchmark-meta",
+                header=[
+                    "Metric",
+                    "Contrast",
+                    "$k$",
+                    "Effect [95\\% CI]",
+                    "$p$",
+                    r"$\tau^2$",
+                    "$I^2$",
+                    "95\\% PI",
+                ],
+                align="llrrrrrr",
+                rows=meta_rows,
+            ),
+        ]
+    )

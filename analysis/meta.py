@@ -197,6 +197,90 @@ def random_effects(
     )
 
 
+@dataclass(frozen=True)
+class _Keyed:
+    """One measure's cells with a value, keyed once for the contrasts of any pair of conditions.
+
+    ``pair`` codes (study, participant) per row, ``study_of`` the study code of each pair
+    (codes of ``studies``, sorted as ``groupby(sort=True)`` would), ``condition`` the row's
+    code in ``levels``.
+    """
+
+    studies: np.ndarray
+    study_of: np.ndarray
+    pair: np.ndarray
+    n_pairs: int
+    levels: pd.Index
+    condition: np.ndarray
+    value: np.ndarray
+
+    @classmethod
+    def of(
+        cls, cells: pd.DataFrame, *, value: str, condition: str, participant: str, study: str
+    ) -> _Keyed:
+        # The rows pivot_table would aggregate: keys present (groupby drops NaN keys) and a
+        # value (its mean skips NaN).
+        rows = cells[[study, participant, condition, value]].dropna()
+        study_codes, studies = pd.factorize(rows[study], sort=True)
+        participant_codes, participants = pd.factorize(rows[participant])
+        pair, first = np.unique(
+            study_codes.astype(np.int64) * max(1, len(participants)) + participant_codes,
+            return_inverse=True,
+        )
+        condition_codes, levels = pd.factorize(rows[condition])
+        return cls(
+            studies=np.asarray(studies, dtype=object),
+            study_of=pair // max(1, len(participants)),
+            pair=first,
+            n_pairs=len(pair),
+            levels=pd.Index(levels),
+            condition=condition_codes,
+            value=rows[value].to_numpy(dtype=float),
+        )
+
+    def contrast(self, a: str, b: str) -> pd.DataFrame:
+        """Per study, the mean paired difference ``a - b`` (see :func:`paired_contrast_effects`)."""
+        columns = ["study", "n", "effect", "variance", "se", "ci_low", "ci_high"]
+        codes = [self.levels.get_loc(c) if c in self.levels else -2 for c in (a, b)]
+        means = []
+        for code in codes:
+            hit = (self.condition == code).astype(float)
+            count = np.bincount(self.pair, weights=hit, minlength=self.n_pairs)
+            total = np.bincount(self.pair, weights=hit * self.value, minlength=self.n_pairs)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                means.append(total / count)  # NaN where the participant lacks the condition
+        diff = means[0] - means[1]
+        both = ~np.isnan(diff)
+        diff, study_of = diff[both], self.study_of[both]
+        n_studies = len(self.studies)
+        n = np.bincount(study_of, minlength=n_studies)
+        kept = np.flatnonzero(n >= 2)
+        if len(kept) == 0:
+            return pd.DataFrame([], columns=columns)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.bincount(study_of, weights=diff, minlength=n_studies) / n
+            # Two passes (deviations from the study's mean), as pandas' var.
+            squares = np.bincount(
+                study_of, weights=(diff - mean[study_of]) ** 2, minlength=n_studies
+            )
+        n, mean = n[kept], mean[kept]
+        variance = squares[kept] / (n - 1) / n
+        se = np.sqrt(variance)
+        half = scipy.stats.t.ppf(0.975, n - 1) * se
+        return pd.DataFrame(
+            {
+                "study": self.studies[kept],
+                "n": n.astype(np.int64),
+                "effect": mean,
+                "variance": variance,
+                "se": se,
+                "ci_low": mean - half,
+                "ci_high": mean + half,
+            },
+            columns=columns,
+        )
+
+
 def paired_contrast_effects(
     cells: pd.DataFrame,
     *,
@@ -221,34 +305,11 @@ def paired_contrast_effects(
         own 95% t interval, for the forest plot).
     """
     require_columns(cells, [study, participant, condition, value], name="cells")
-    wide = (
-        cells[cells[condition].isin([a, b])]
-        .pivot_table(index=[study, participant], columns=condition, values=value, aggfunc="mean")
-        .dropna()
-    )
-    rows = []
-    if a in wide.columns and b in wide.columns:
-        diff = (wide[a] - wide[b]).rename("diff").reset_index()
-        for name, group in diff.groupby(study, sort=True):
-            n = len(group)
-            if n < 2:
-                continue
-            mean = float(group["diff"].mean())
-            var = float(group["diff"].var(ddof=1)) / n
-            half = float(scipy.stats.t.ppf(0.975, n - 1)) * math.sqrt(var)
-            rows.append(
-                {
-                    "study": name,
-                    "n": n,
-                    "effect": mean,
-                    "variance": var,
-                    "se": math.sqrt(var),
-                    "ci_low": mean - half,
-                    "ci_high": mean + half,
-                }
-            )
-    columns = ["study", "n", "effect", "variance", "se", "ci_low", "ci_high"]
-    return pd.DataFrame(rows, columns=columns)
+    # NumPy sums per (study, participant) and per study rather than a pivot and a groupby:
+    # the same numbers in a fraction of the time (benchmarks call this for every contrast).
+    rows = cells[cells[condition].isin([a, b])]
+    keyed = _Keyed.of(rows, value=value, condition=condition, participant=participant, study=study)
+    return keyed.contrast(a, b)
 
 
 def meta_table(
@@ -285,16 +346,12 @@ def meta_table(
     levels = list(conditions) if conditions is not None else sorted(cells[condition].unique())
     rows = []
     for measure in measures:
+        # Keyed once per measure, then every contrast is a few sums over its rows.
+        keyed = _Keyed.of(
+            cells, value=measure, condition=condition, participant=participant, study=study
+        )
         for a, b in itertools.combinations(levels, 2):
-            per_study = paired_contrast_effects(
-                cells,
-                value=measure,
-                condition=condition,
-                participant=participant,
-                study=study,
-                a=a,
-                b=b,
-            )
+            per_study = keyed.contrast(a, b)
             if len(per_study) < 2:
                 continue
             fit = asdict(random_effects(per_study["effect"], per_study["variance"], method=method))

@@ -12,6 +12,7 @@ participants fits in milliseconds. ``tests/r`` checks it against lme4 to 1e-6.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Sequence
@@ -30,6 +31,8 @@ __all__ = ["NestedFit", "nested_mixed_model_fit", "pooled_mixed_model_table"]
 _Z95 = float(scipy.stats.norm.ppf(0.975))
 #: Starting points of theta (sd of the random effect / sd of the residual), per component.
 _START = (0.0, 0.1, 0.3, 1.0, 3.0)
+#: Where a start of 0 in a component begins instead (see :func:`_fit`).
+_START_FLOOR = 0.01
 #: Upper bound of theta: a study or participant 1,000 times more variable than the residual
 #: is reported as not converged.
 _THETA_MAX = 1e3
@@ -62,51 +65,76 @@ class NestedFit:
 
 @dataclass(frozen=True)
 class _Sums:
+    """The data's sums that the criterion needs, grouped so that one evaluation is O(studies).
+
+    Participants of the same size share ``c = 1 / (1 + a n)``, so the participant-level sums
+    are kept per size (``k``) and the study-level ones per study and size (``s, k``): an
+    evaluation then costs a few products of arrays of studies x sizes (one size in a balanced
+    design), whatever the number of participants.
+    """
+
     n: int
     xtx: np.ndarray
     xty: np.ndarray
     yty: float
-    sizes: np.ndarray  # per participant
-    sx: np.ndarray  # per participant: X_j' 1
-    sy: np.ndarray  # per participant: 1' y_j
-    study_of: np.ndarray  # per participant: its study's code
-    n_studies: int
-    in_study: np.ndarray  # studies x participants, 1 where the participant is in the study
+    sizes: np.ndarray  # (k,) the distinct participant sizes
+    count: np.ndarray  # (k,) participants of each size
+    sxx: np.ndarray  # (k, p, p) sum over participants of that size of (X_j'1)(X_j'1)'
+    sxy: np.ndarray  # (k, p) ... of (X_j'1)(1'y_j)
+    syy: np.ndarray  # (k,) ... of (1'y_j)^2
+    study_n: np.ndarray  # (s, k) observations of the study's participants of that size
+    study_x: np.ndarray  # (s, k, p) ... their X'1
+    study_y: np.ndarray  # (s, k) ... their 1'y
+    study_count: np.ndarray  # (s, k) participants of the study of that size
 
     @classmethod
     def of(
         cls, y: np.ndarray, exog: np.ndarray, study: np.ndarray, participant: np.ndarray
     ) -> _Sums:
         n_participants = int(participant.max()) + 1
-        sx = np.zeros((n_participants, exog.shape[1]))
+        n_studies = int(study.max()) + 1
+        p = exog.shape[1]
+        sx = np.zeros((n_participants, p))
         np.add.at(sx, participant, exog)
+        sy = np.bincount(participant, weights=y, minlength=n_participants)
+        size = np.bincount(participant, minlength=n_participants)
         study_of = np.zeros(n_participants, dtype=int)
         study_of[participant] = study
+        sizes, size_of = np.unique(size, return_inverse=True)
+        k = len(sizes)
+        sxx = np.zeros((k, p, p))
+        np.add.at(sxx, size_of, sx[:, :, None] * sx[:, None, :])
+        cell = study_of * k + size_of  # the participant's (study, size)
+        study_x = np.zeros((n_studies * k, p))
+        np.add.at(study_x, cell, sx)
         return cls(
             n=len(y),
             xtx=exog.T @ exog,
             xty=exog.T @ y,
             yty=float(y @ y),
-            sizes=np.bincount(participant, minlength=n_participants).astype(float),
-            sx=sx,
-            sy=np.bincount(participant, weights=y, minlength=n_participants),
-            study_of=study_of,
-            n_studies=int(study.max()) + 1,
-            in_study=(study_of[None, :] == np.arange(int(study.max()) + 1)[:, None]).astype(float),
+            sizes=sizes.astype(float),
+            count=np.bincount(size_of, minlength=k).astype(float),
+            sxx=sxx,
+            sxy=np.stack(
+                [np.bincount(size_of, weights=sx[:, i] * sy, minlength=k) for i in range(p)], axis=1
+            ),
+            syy=np.bincount(size_of, weights=sy**2, minlength=k),
+            study_n=np.bincount(cell, weights=size, minlength=n_studies * k).reshape(n_studies, k),
+            study_x=study_x.reshape(n_studies, k, p),
+            study_y=np.bincount(cell, weights=sy, minlength=n_studies * k).reshape(n_studies, k),
+            study_count=np.bincount(cell, minlength=n_studies * k)
+            .reshape(n_studies, k)
+            .astype(float),
         )
 
     def columns(self, keep: list[int]) -> _Sums:
-        return _Sums(
-            n=self.n,
+        return dataclasses.replace(
+            self,
             xtx=self.xtx[np.ix_(keep, keep)],
             xty=self.xty[keep],
-            yty=self.yty,
-            sizes=self.sizes,
-            sx=self.sx[:, keep],
-            sy=self.sy,
-            study_of=self.study_of,
-            n_studies=self.n_studies,
-            in_study=self.in_study,
+            sxx=self.sxx[:, keep][:, :, keep],
+            sxy=self.sxy[:, keep],
+            study_x=self.study_x[:, :, keep],
         )
 
     def solve(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -118,20 +146,89 @@ class _Sums:
         """
         a, b = float(theta[0]) ** 2, float(theta[1]) ** 2
         c = 1.0 / (1.0 + a * self.sizes)
-        m = self.xtx - a * (self.sx * c[:, None]).T @ self.sx
-        v = self.xty - a * (self.sx * (c * self.sy)[:, None]).sum(axis=0)
-        yy = self.yty - a * float(np.sum(c * self.sy**2))
-        per_study_m = self.in_study @ (self.sizes * c)
-        p_s = self.in_study @ (self.sx * c[:, None])
-        q_s = self.in_study @ (c * self.sy)
+        ac = a * c
+        m = self.xtx - np.tensordot(ac, self.sxx, axes=1)
+        v = self.xty - ac @ self.sxy
+        yy = self.yty - float(ac @ self.syy)
+        per_study_m = self.study_n @ c
+        p_s = np.tensordot(self.study_x, c, axes=([1], [0]))
+        q_s = self.study_y @ c
         f = b / (1.0 + b * per_study_m)
-        m = m - (p_s * f[:, None]).T @ p_s
-        v = v - (p_s * (f * q_s)[:, None]).sum(axis=0)
-        yy = yy - float(np.sum(f * q_s**2))
+        m = m - (p_s.T * f) @ p_s
+        v = v - (f * q_s) @ p_s
+        yy = yy - float(f @ q_s**2)
         beta = np.linalg.solve(m, v)
         resid = yy - float(v @ beta)
-        logdet = float(np.sum(np.log1p(a * self.sizes)) + np.sum(np.log1p(b * per_study_m)))
+        logdet = float(self.count @ np.log1p(a * self.sizes) + np.sum(np.log1p(b * per_study_m)))
         return m, beta, resid, logdet
+
+    def criterion(self, theta: np.ndarray, reml: bool) -> tuple[float, np.ndarray]:
+        """The profiled (RE)ML criterion (minus the log-likelihood) and its gradient in theta.
+
+        With V = I + a Z1 Z1' + b Z2 Z2' (a, b = theta**2), e the GLS residual and r = e'V^-1 e,
+        ``dr/da = -sum_j (1_j'V^-1 e)^2``, ``dlog|V|/da = tr(V^-1 Z1 Z1')`` and ``dlog|M|/da =
+        -tr(M^-1 sum_j G_j G_j')`` with ``G_j = X'V^-1 1_j`` (participant j), alike in b over
+        the studies. Per participant, ``1_j'V^-1 u = c_j (U_j - n_j f_s Q_s)`` (``U_j = 1_j'u``,
+        ``Q_s = sum_j c_j U_j``) and per study ``1_s'V^-1 u = Q_s / (1 + b m_s)``, so that the
+        gradient, as the criterion, is a sum over the (study, size) groups: an exact gradient
+        for a quasi-Newton descent without the noise of finite differences.
+        """
+        a, b = float(theta[0]) ** 2, float(theta[1]) ** 2
+        n_k = self.sizes
+        c = 1.0 / (1.0 + a * n_k)
+        ac = a * c
+        m = self.xtx - np.tensordot(ac, self.sxx, axes=1)
+        v = self.xty - ac @ self.sxy
+        yy = self.yty - float(ac @ self.syy)
+        m_s = self.study_n @ c
+        p_s = np.tensordot(self.study_x, c, axes=([1], [0]))
+        q_s = self.study_y @ c
+        g = 1.0 / (1.0 + b * m_s)
+        f = b * g
+        m = m - (p_s.T * f) @ p_s
+        v = v - (f * q_s) @ p_s
+        yy = yy - float(f @ q_s**2)
+        try:
+            m_inv = np.linalg.inv(m)
+        except np.linalg.LinAlgError:
+            return math.inf, np.zeros(2)
+        beta = m_inv @ v
+        resid = yy - float(v @ beta)
+        if not resid > 0:
+            return math.inf, np.zeros(2)
+        dof = self.n - len(v) if reml else self.n
+        logdet = float(self.count @ np.log1p(a * n_k) + np.sum(np.log1p(b * m_s)))
+        value = dof * (1.0 + math.log(2.0 * math.pi * resid / dof)) + logdet
+        # Residual sums: per size over all studies (U_j^2), per (study, size) and per study.
+        uu_k = self.syy - 2.0 * (self.sxy @ beta) + np.einsum("kij,i,j->k", self.sxx, beta, beta)
+        u_sk = self.study_y - self.study_x @ beta
+        e_s = u_sk @ c  # Q_s of the residual
+        c2 = c * c
+        w_sk = self.study_count * (c2 * n_k * n_k)  # sum over the group of c_j^2 n_j^2
+        r_a = -(
+            float(c2 @ uu_k)
+            - 2.0 * float((f * e_s) @ (u_sk @ (c2 * n_k)))
+            + float((f * f * e_s * e_s) @ w_sk.sum(axis=1))
+        )
+        r_b = -float(np.sum((g * e_s) ** 2))
+        tr_a = float(self.count @ (c * n_k)) - float(f @ w_sk.sum(axis=1))
+        tr_b = float(np.sum(m_s * g))
+        d_a = dof * r_a / resid + tr_a
+        d_b = dof * r_b / resid + tr_b
+        if reml:
+            value += float(np.linalg.slogdet(m)[1])
+            cross = np.tensordot(self.study_x, c2 * n_k, axes=([1], [0])) * f[:, None]  # (s, p)
+            gg = (
+                np.tensordot(c2, self.sxx, axes=1)
+                - cross.T @ p_s
+                - p_s.T @ cross
+                + (p_s.T * (f * f * w_sk.sum(axis=1))) @ p_s
+            )
+            d_a -= float(np.sum(m_inv * gg))
+            gp = p_s * g[:, None]
+            d_b -= float(np.sum((gp @ m_inv) * gp))
+        grad = np.array([theta[0] * d_a, theta[1] * d_b], dtype=float)  # 0.5 * 2 theta * d/da
+        return 0.5 * value, grad
 
 
 def _negative_llf(s: _Sums, theta: np.ndarray, reml: bool) -> float:
@@ -145,57 +242,59 @@ def _negative_llf(s: _Sums, theta: np.ndarray, reml: bool) -> float:
     return 0.5 * value
 
 
-def _fit(s: _Sums, *, reml: bool) -> NestedFit:
+def _fit(s: _Sums, *, reml: bool, start: np.ndarray | None = None) -> NestedFit:
     starts = [np.array(t) for t in itertools.product(_START, _START)]
+    if start is not None:
+        # A warm start (the REML optimum for the ML fit, the full model's for the null): the
+        # grid still decides, so a warm start far off costs nothing.
+        starts.append(np.asarray(start, dtype=float))
     best = min(starts, key=lambda t: _negative_llf(s, t, reml))
-    bounds = [(0.0, _THETA_MAX)] * 2
-
-    def criterion(theta: np.ndarray) -> float:
-        return _negative_llf(s, theta, reml)
-
-    # A quasi-Newton descent gets close in a few dozen evaluations; Nelder-Mead from a small
-    # simplex there then polishes without the finite-difference gradient's noise.
-    near = scipy.optimize.minimize(
-        criterion,
-        best,
-        method="L-BFGS-B",
-        bounds=bounds,
-        options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 1000},
-    )
-    step = 1e-4
+    # The gradient in theta is 2 theta times that in theta**2, so 0 in a component is a
+    # stationary point the descent would never leave: start just inside.
+    best = np.maximum(best, _START_FLOOR)
+    # The exact gradient takes the descent to the criterion's rounding in a few dozen
+    # evaluations (with finite differences, L-BFGS-B then needed a long Nelder-Mead polish).
+    # TNC rather than L-BFGS-B: SciPy's L-BFGS-B spends milliseconds per iteration in BLAS
+    # calls on its small matrices (threads waking up on a busy machine), ten times the
+    # criterion's own cost here.
     found = scipy.optimize.minimize(
-        criterion,
-        near.x,
-        method="Nelder-Mead",
-        bounds=bounds,
-        # fatol: differences of the criterion (about 1e2) below its rounding are noise.
-        options={
-            "xatol": 1e-10,
-            "fatol": 1e-12,
-            "maxfev": 20000,
-            "initial_simplex": np.array([near.x, near.x + [step, 0.0], near.x + [0.0, step]]),
-        },
+        s.criterion,
+        best,
+        args=(reml,),
+        jac=True,
+        method="TNC",
+        bounds=[(0.0, _THETA_MAX)] * 2,
+        options={"ftol": 0.0, "xtol": 1e-12, "gtol": 1e-10, "maxfun": 2000},
     )
     theta = np.clip(found.x, 0.0, _THETA_MAX)
-    # A component whose optimum is the boundary: Nelder-Mead stops a hair inside it.
+    # A component whose optimum is the boundary: the descent may stop a hair inside it.
     for i in range(2):
         at_zero = theta.copy()
         at_zero[i] = 0.0
-        if _negative_llf(s, at_zero, reml) <= _negative_llf(s, theta, reml):
+        if s.criterion(at_zero, reml)[0] <= s.criterion(theta, reml)[0]:
             theta = at_zero
+    value, grad = s.criterion(theta, reml)
+    # The descent may stop on a step that cannot improve at the rounding of the criterion:
+    # that is the optimum when the gradient is nil to that rounding.
+    stationary = bool(found.success) or float(np.max(np.abs(grad))) <= 1e-6 * max(1.0, abs(value))
     m, beta, resid, _ = s.solve(theta)
     dof = s.n - len(s.xty) if reml else s.n
     sigma2 = resid / dof
     return NestedFit(
         params=beta,
         cov_params=sigma2 * np.linalg.inv(m),
-        llf=-_negative_llf(s, theta, reml),
+        llf=-value,
         var_study=float(theta[1]) ** 2 * sigma2,
         var_participant=float(theta[0]) ** 2 * sigma2,
         var_residual=sigma2,
         reml=reml,
-        converged=bool(found.success) and bool(np.all(theta < _THETA_MAX * 0.999)),
+        converged=stationary and bool(np.all(theta < _THETA_MAX * 0.999)),
     )
+
+
+def _theta(fit: NestedFit) -> np.ndarray:
+    """The fit's theta (sd of the participant, of the study, over the residual's)."""
+    return np.sqrt(np.array([fit.var_participant, fit.var_study]) / fit.var_residual)
 
 
 def nested_mixed_model_fit(
@@ -230,8 +329,8 @@ def nested_mixed_model_fit(
     -----
     The profiled (RE)ML criterion in :math:`\\theta = (\\sigma_{participant}, \\sigma_{study}) /
     \\sigma` is minimised within :math:`[0, 10^3]^2` from the best of a 5 x 5 grid of starts
-    by L-BFGS-B, then polished by Nelder-Mead from a small simplex; a component is set to 0
-    where that is no worse (lme4's singular fit).
+    by a truncated-Newton descent (SciPy's TNC) on its exact gradient (:meth:`_Sums.criterion`);
+    a component is set to 0 where that is no worse (lme4's singular fit).
     """
     y = np.asarray(y, dtype=float)
     exog = np.asarray(exog, dtype=float)
@@ -294,8 +393,8 @@ def pooled_mixed_model_table(
         y = rows[dv].to_numpy(dtype=float)
         sums = _Sums.of(y, exog, study_codes, participant_codes)
         fit = _fit(sums, reml=True)
-        full_ml = _fit(sums, reml=False)
-        null_ml = _fit(sums.columns([0]), reml=False)
+        full_ml = _fit(sums, reml=False, start=_theta(fit))
+        null_ml = _fit(sums.columns([0]), reml=False, start=_theta(full_ml))
         chi2 = max(0.0, 2.0 * (full_ml.llf - null_ml.llf))
         df = len(present) - 1
         models.append(

@@ -110,7 +110,8 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     with session_scope(_engine(settings)) as session:
         study = load_demo_study(session)
     print(
-        "Loaded the demo study with 20 synthetic participants (marked synthetic)."
+        "Loaded the demo study with 20 synthetic participants (marked synthetic), its "
+        "imported replication, a simulation study and the benchmark carton-task."
         if study
         else "The demo study has data already; left as is."
     )
@@ -138,7 +139,11 @@ def cmd_setup(args: argparse.Namespace, settings: Settings) -> int:
             )
         if database_is_empty(session):
             load_demo_study(session)
-            print("Loaded the demo study (20 synthetic participants).", flush=True)
+            print(
+                "Loaded the demo study (20 synthetic participants) and the benchmark "
+                "carton-task (a replication, a simulation study, dependence models).",
+                flush=True,
+            )
     return 0
 
 

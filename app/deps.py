@@ -30,8 +30,10 @@ from app.models import (
     Trial,
     User,
 )
+from app.models.benchmark import Benchmark
 from app.models.types import MAX_ROW_ID
 from app.security import CSRF_COOKIE, CSRF_FORM_FIELD, CSRF_HEADER, SESSION_COOKIE, CookieSigner
+from app.services.benchmarks import get_benchmark
 from app.services.health import HealthProbe
 from app.services.participants import get_participant
 from app.services.questionnaires import get_response
@@ -282,6 +284,14 @@ def study_from_path_even_archived(slug: str, session: SessionDep) -> Study:
 StudyDep = Annotated[Study, Depends(study_from_path)]
 ArchivedStudyDep = Annotated[Study, Depends(study_from_path_even_archived)]
 
+
+def benchmark_from_path(slug: str, session: SessionDep) -> Benchmark:
+    """The benchmark named in the path, or 404."""
+    return get_benchmark(session, slug)
+
+
+BenchmarkDep = Annotated[Benchmark, Depends(benchmark_from_path)]
+
 # Each of these loads a row of the path's study: an id of another study's row is 404, so a
 # handler never sees (or changes) a neighbour's data. Declare the user before them: an
 # anonymous caller learns 401, not whether an id exists.
@@ -343,9 +353,7 @@ def get_tablet_visit(
 ) -> TabletVisit:
     """The paired tablet (device-token cookie), its visit and study; CSRF-checked on writes."""
     writing = request.method not in SAFE_METHODS
-    device, visit, study = tablet_visit_for_token(
-        session, request.cookies.get(TABLET_COOKIE), writing=writing
-    )
+    device, visit, study = tablet_visit_for_token(session, request.cookies.get(TABLET_COOKIE))
     require_csrf(request, signer, submitted)
     if writing:
         ensure_writable(study)  # an archived study takes no answers, from the tablet either

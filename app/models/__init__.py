@@ -1,6 +1,7 @@
 """Database tables (SQLModel), one module per aggregate; importing this registers them all."""
 
 from app.models.audit import AuditEvent
+from app.models.benchmark import Benchmark, BenchmarkStudy, DependenceModelRow
 from app.models.participant import Gender, Participant, ParticipantStatus
 from app.models.quality import QualityFlagReview
 from app.models.questionnaire import (
@@ -8,6 +9,7 @@ from app.models.questionnaire import (
     AnswerCorrection,
     QuestionnaireDraft,
     Response,
+    ResponseScore,
     TabletDevice,
 )
 from app.models.robot import Robot, RobotDeadLetter, RobotSummary, SummaryStatus
@@ -30,6 +32,7 @@ __all__ = [
     "AnswerCorrection",
     "QuestionnaireDraft",
     "Response",
+    "ResponseScore",
     "TabletDevice",
     "ApiToken",
     "BlockStatus",
@@ -38,7 +41,10 @@ __all__ = [
     "SessionBlock",
     "TrialMarker",
     "AuditEvent",
+    "Benchmark",
+    "BenchmarkStudy",
     "Condition",
+    "DependenceModelRow",
     "ConditionKind",
     "Participant",
     "ParticipantStatus",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Any
+from typing import Any, Literal
 
 import sqlalchemy as sa
 from pydantic import BaseModel, ConfigDict, Field as PydanticField
@@ -41,6 +41,13 @@ class Study(SQLModel, table=True):
     )
     # Set while the study is archived: read-only and hidden from the default list.
     archived_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
+    # "participants" (a study with visits) or "simulation" (robot runs only: condition trials
+    # without a visit, fed like any robot trial; predicted from, never pooled as measured).
+    kind: str = Field(
+        default="participants",
+        sa_type=sa.String(16),
+        sa_column_kwargs={"server_default": "participants"},
+    )
 
 
 class Condition(SQLModel, table=True):
@@ -83,6 +90,10 @@ class StudyCreate(BaseModel):
         default=None, description="a whole protocol document (see GET /api/protocol-templates)"
     )
     conditions: list[ConditionIn] | None = PydanticField(default=None, max_length=50)
+    kind: Literal["participants", "simulation"] = PydanticField(
+        default="participants",
+        description="simulation: robot runs only, no participants (docs/benchmark.md)",
+    )
 
 
 class StudyVersionCreate(BaseModel):
@@ -119,4 +130,8 @@ class StudyPublic(BaseModel):
     sessions_completed: int
     archived_at: datetime | None = PydanticField(
         default=None, description="set while archived: read-only, hidden from the default list"
+    )
+    kind: Literal["participants", "simulation"] = PydanticField(
+        default="participants",
+        description="participants (visits) or simulation (robot runs only, no participants)",
     )

@@ -94,8 +94,27 @@ ImportMode = Literal["protocol", "data"]
 # --------------------------------------------------------------------------------------------
 
 
-def build_bundle(engine: sa.Engine, study: Study) -> IO[bytes]:
-    """The bundle as a temporary file (rewound), datasets written one batch at a time."""
+#: What :func:`build_bundle` writes with ``data_only=True``: the datasets the import reads
+#: and the long tables of their list columns.
+DATA_ONLY_DATASETS = (
+    "participants",
+    "participants-sequence",
+    "trials",
+    "trials-people",
+    "trials-near-speed-samples-mps",
+    "answers",
+    "responses",
+    "robot-baselines",
+)
+
+
+def build_bundle(engine: sa.Engine, study: Study, *, data_only: bool = False) -> IO[bytes]:
+    """The bundle as a temporary file (rewound), datasets written one batch at a time.
+
+    ``data_only`` writes only the protocol and :data:`DATA_ONLY_DATASETS` (no codebook,
+    statistics or report; the manifest says ``"data_only": true``): what an import needs,
+    at a fraction of the cost (the demo's replication is made so).
+    """
     out = tempfile.SpooledTemporaryFile(max_size=64 * 2**20)  # noqa: SIM115 - returned open
     files: dict[str, dict[str, Any]] = {}
     with zipfile.ZipFile(out, "w", compression=zipfile.ZIP_DEFLATED) as archive:
@@ -112,16 +131,19 @@ def build_bundle(engine: sa.Engine, study: Study) -> IO[bytes]:
         with Session(engine) as session:
             document = export_document(study)
             add("protocol.json", iter([_json_bytes(document)]))
-            for dataset in export_service.DATASETS:
+            for dataset in DATA_ONLY_DATASETS if data_only else export_service.DATASETS:
                 file = export_service.export_file(engine, study, dataset, "csv")
                 add(f"{DATA_DIR}/{dataset}.csv", file.chunks)
-            book = export_service.codebook_document(session, study)
-            add("codebook.json", iter([_json_bytes(book)]))
-            add("codebook.csv", iter([export_service.codebook_csv(book).encode()]))
-            statistics, filtered = filtered_statistics(session, study)
-            add("statistics.json", iter([_json_bytes(statistics)]))
-            page = render_statistics(statistics, "html", title=study.name, trials=filtered.trials)
-            add("report.html", iter([page.encode()]))
+            if not data_only:
+                book = export_service.codebook_document(session, study)
+                add("codebook.json", iter([_json_bytes(book)]))
+                add("codebook.csv", iter([export_service.codebook_csv(book).encode()]))
+                statistics, filtered = filtered_statistics(session, study)
+                add("statistics.json", iter([_json_bytes(statistics)]))
+                page = render_statistics(
+                    statistics, "html", title=study.name, trials=filtered.trials
+                )
+                add("report.html", iter([page.encode()]))
             manifest = {
                 "schema": BUNDLE_SCHEMA,
                 "study": {"slug": study.slug, "name": study.name, "version": study.version},
@@ -129,6 +151,7 @@ def build_bundle(engine: sa.Engine, study: Study) -> IO[bytes]:
                 "synthetic": export_service.study_is_synthetic(session, study),
                 "created_at": datetime.now(UTC).isoformat(),
                 "hcbench_version": __version__,
+                **({"data_only": True} if data_only else {}),
                 "files": files,
             }
         archive.writestr("manifest.json", _json_bytes(manifest))

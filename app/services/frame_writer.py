@@ -49,12 +49,13 @@ from app.models import (
     TrialStatus,
     User,
 )
+from app.services import response_scores
 from app.services.audit import record_event
 from app.services.frame_loader import StudyInstruments, study_instrument_set
 from app.services.protocols import study_protocol
 from app.services.studies import freeze_protocol, study_conditions
 
-__all__ = ["SYNTHETIC_ROBOT_ID", "write_study_frames"]
+__all__ = ["SYNTHETIC_ROBOT_ID", "write_simulation_runs", "write_study_frames"]
 
 #: The robot id on synthetic robot summaries, so no one takes them for a real robot's.
 SYNTHETIC_ROBOT_ID = "synthetic-robot"
@@ -595,6 +596,8 @@ def _write_responses(
     ]
     session.add_all(answer_rows)
     session.flush()
+    # What the answers determine, stored as every writer of answers stores it.
+    response_scores.rescore(session, [response.id for response, _ in written if response.id])
     return len(written), len(answer_rows)
 
 
@@ -614,3 +617,101 @@ def write_synthetic_study(session: Session, *, study: Study, generated: Any) -> 
         synthetic=True,
         source="synthetic",
     )
+
+
+def write_simulation_runs(
+    session: Session,
+    *,
+    study: Study,
+    runs: pd.DataFrame,
+    robot_baselines: pd.DataFrame,
+    synthetic: bool = False,
+    actor: User | None = None,
+) -> dict[str, int]:
+    """Store a simulation study's robot runs: condition trials without a visit, with summaries.
+
+    ``runs`` has one row per run among (simulated) people: ``condition``, ``scenario``,
+    ``robot_duration_s``, ``robot_path_length_m``, ``collisions``, ``v_max_mps``, ``people``
+    and ``near_speed_samples_mps`` (as :data:`analysis.frames.TRIAL_INPUT_COLUMNS`);
+    ``robot_baselines`` the robot-alone runs (T^r, D^r) as for :func:`write_study_frames`.
+    A run is what a simulator sends as a robot summary for a planned run trial.
+
+    Raises
+    ------
+    InvalidInput
+        The study is not a simulation study, or the data name conditions or scenarios the
+        protocol lacks, or a human condition (a simulation has no human partner).
+    """
+    if study.kind != "simulation":
+        raise InvalidInput(
+            f"Study {study.slug!r} is a {study.kind} study; robot runs without participants "
+            "go into a simulation study (StudyCreate.kind = 'simulation')."
+        )
+    tidy.check_robot_baselines(robot_baselines)
+    protocol = study_protocol(study)
+    conditions = {c.code: c for c in study_conditions(session, study)}
+    scenarios = [s.code for s in protocol.scenarios]
+    used = set(runs["condition"]) | set(robot_baselines["condition"])
+    unknown = sorted(str(c) for c in used if c not in conditions)
+    human = sorted(str(c) for c in used if c in conditions and conditions[c].kind != "robot")
+    if unknown or human:
+        raise InvalidInput(
+            f"Simulation runs name conditions {unknown} the protocol lacks and human "
+            f"conditions {human}; runs are of the robot conditions {sorted(conditions)}."
+        )
+    bad = sorted(set(runs["scenario"]) - set(scenarios))
+    if bad:
+        raise InvalidInput(f"Simulation runs name scenarios {bad} the protocol lacks.")
+    robot_id = SYNTHETIC_ROBOT_ID if synthetic else protocol.robot_id
+    trials = [
+        (
+            Trial(
+                study_id=study.id,
+                condition_id=conditions[str(record["condition"])].id,
+                kind=TrialKind.condition,
+                scenario=str(record["scenario"]),
+                position=position,
+                robot_id=robot_id,
+                status=TrialStatus.completed,
+            ),
+            record,
+        )
+        for position, record in enumerate(runs.to_dict("records"))
+    ]
+    session.add_all([trial for trial, _ in trials])
+    session.flush()
+    session.add_all(
+        [
+            _summary(
+                study=study,
+                trial=trial,
+                robot_id=robot_id,
+                duration_s=float(record["robot_duration_s"]),
+                path_length_m=float(record["robot_path_length_m"]),
+                collisions=int(record["collisions"]),
+                v_max_mps=float(record["v_max_mps"]),
+                people=_list(record.get("people")),
+                speeds=[float(v) for v in _list(record.get("near_speed_samples_mps"))],
+            )
+            for trial, record in trials
+        ]
+    )
+    baseline_trials, baseline_summaries = _write_robot_baselines(
+        session, study, robot_baselines, conditions, robot_id, protocol.parameters.v_max_mps
+    )
+    counts = {
+        "runs": len(trials),
+        "trials": len(trials) + baseline_trials,
+        "robot_summaries": len(trials) + baseline_summaries,
+    }
+    record_event(
+        session,
+        actor=actor,
+        action="study.simulation_write",
+        entity_type="study",
+        entity_id=study.id,
+        study_id=study.id,
+        after={"synthetic": synthetic, **counts},
+    )
+    session.commit()
+    return counts

@@ -96,6 +96,11 @@ def enrol_participant(
     Policy (docs/design.md): the row with the fewest active participants, lowest index first,
     so rows fill in order and a withdrawn participant's row goes to the next enrolment.
     """
+    if study.kind == "simulation":
+        raise Conflict(
+            f"Study {study.slug!r} is a simulation study: it has robot runs only, no "
+            "participants. Enrol participants in a study of kind 'participants'."
+        )
     if not participant_create.consent_given:
         raise InvalidInput(
             "Consent is required to enrol: record consent_given=true once the participant has "

@@ -174,9 +174,14 @@ def create_study_with_protocol(
 
 def create_study(session: Session, *, study_create: StudyCreate, actor: User | None) -> Study:
     protocol = protocol_for_create(study_create)
-    return create_study_with_protocol(
+    study = create_study_with_protocol(
         session, slug=study_create.slug, protocol=protocol, actor=actor
     )
+    if study_create.kind != study.kind:
+        study.kind = study_create.kind  # a simulation study: robot runs only (issue 18)
+        session.add(study)
+        session.commit()
+    return study
 
 
 def enrolled_count(session: Session, study: Study) -> int:
@@ -417,4 +422,5 @@ def study_public(session: Session, study: Study) -> StudyPublic:
         participants_enrolled=session.exec(active).one(),
         sessions_completed=completed_sessions_count(session, study),
         archived_at=study.archived_at,
+        kind="simulation" if study.kind == "simulation" else "participants",
     )

@@ -39,8 +39,10 @@ def test_create_user_token_and_version(tmp_path: Path) -> None:
             f"{server.base_url}/api/studies", headers={"Authorization": f"Bearer {token}"}
         )
     assert response.status_code == 200
-    assert [s["slug"] for s in response.json()] == ["demo"]
-    assert [c["code"] for c in response.json()[0]["conditions"]] == [
+    # The demo study, its imported replication and the simulation study of the demo benchmark.
+    slugs = [s["slug"] for s in response.json()]
+    assert sorted(slugs) == ["demo", "demo-replication", "demo-simulation"]
+    assert [c["code"] for c in response.json()[slugs.index("demo")]["conditions"]] == [
         "SNL",
         "TDP",
         "CADRL",

@@ -163,6 +163,22 @@ POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("GET", "/api/studies/{slug}/export/bundle.zip"): VIEWER,
     ("GET", "/api/studies/{slug}/export/{name}"): VIEWER,
     ("POST", "/api/studies/import"): EXPERIMENTER,
+    # Benchmarks across studies: viewers read them, experimenters create and edit them.
+    ("GET", "/api/benchmarks"): VIEWER,
+    ("POST", "/api/benchmarks"): EXPERIMENTER,
+    ("GET", "/api/benchmarks/{slug}"): VIEWER,
+    ("POST", "/api/benchmarks/{slug}/studies"): EXPERIMENTER,
+    ("DELETE", "/api/benchmarks/{slug}/studies/{study_slug}"): EXPERIMENTER,
+    ("GET", "/api/benchmarks/{slug}/comparison"): VIEWER,
+    ("GET", "/api/benchmarks/{slug}/replication"): VIEWER,
+    # The benchmark pages: viewers read them; they show write controls to experimenters.
+    ("GET", "/benchmarks"): VIEWER,
+    ("GET", "/benchmarks/{slug}"): VIEWER,
+    # Dependence models: experimenters fit them, viewers read them and the predictions.
+    ("POST", "/api/benchmarks/{slug}/dependence-models"): EXPERIMENTER,
+    ("GET", "/api/benchmarks/{slug}/dependence-models"): VIEWER,
+    ("GET", "/api/benchmarks/{slug}/predictions"): VIEWER,
+    ("GET", "/api/dependence-models/{model_id}"): VIEWER,
 }
 
 # Rules by path prefix, for families of routes (none today: every route has its own entry).
@@ -250,6 +266,8 @@ def build_world(db: Session, users: dict[str, Any]) -> World:
         "kind": "straightlining",
         "entity": "1",
         "user_id": str(account.id),
+        "study_slug": study.slug,
+        "model_id": "999999",  # no such dependence model: allowed roles get 404
     }
     return World(values, other.id, other_block.id)  # type: ignore[arg-type]
 

@@ -17,7 +17,8 @@ from app.services.statistics import study_statistics_for
 
 @pytest.fixture
 def demo(db: Session) -> Study:
-    study = load_demo_study(db)
+    # The benchmark beside the demo study has its own test below (it costs seconds).
+    study = load_demo_study(db, with_benchmark=False)
     assert study is not None
     return study
 
@@ -98,3 +99,56 @@ def test_the_writer_refuses_a_study_with_participants_and_unknown_codes(
     renamed = data.trials.assign(condition=data.trials["condition"].replace({"SNL": "XYZ"}))
     with pytest.raises(InvalidInput, match=r"conditions \['XYZ'\]"):
         write_study_frames(db, study=other, **{**frames, "trials": renamed})
+
+
+def test_demo_ships_a_benchmark_with_replication_and_predictions(db: Session) -> None:
+    """`make run` shows a benchmark with a leaderboard, a replication report and predicted
+    scores at once: an imported replication, a simulation study and fitted models."""
+    from app.services import benchmarks, dependence_models
+    from app.services.demo import (
+        BENCHMARK_SLUG,
+        REPLICATION_PARTICIPANTS,
+        REPLICATION_SLUG,
+        SIMULATION_SLUG,
+    )
+
+    demo = load_demo_study(db)
+    assert demo is not None
+    benchmark = benchmarks.get_benchmark(db, BENCHMARK_SLUG)
+    public = benchmarks.benchmark_public(db, benchmark)
+    assert [(m.study, m.replication_of) for m in public.members] == [
+        (DEMO_SLUG, None),
+        (REPLICATION_SLUG, DEMO_SLUG),
+        (SIMULATION_SLUG, None),
+    ]
+    replication = db.exec(select(Study).where(Study.slug == REPLICATION_SLUG)).one()
+    # Imported through the bundle path: its responses say so, its participants are synthetic.
+    sources = set(db.exec(select(Response.source).where(Response.study_id == replication.id)))
+    assert sources == {"import"}
+    people = db.exec(select(Participant).where(Participant.study_id == replication.id)).all()
+    assert len(people) == REPLICATION_PARTICIPANTS and all(p.synthetic for p in people)
+
+    document, _ = benchmarks.benchmark_comparison(db, benchmark, measures=["warmth_norm"])
+    assert [m["study"] for m in document["members"]] == [DEMO_SLUG, REPLICATION_SLUG]
+    methods = document["leaderboard"][0]["methods"]
+    assert {m["condition"] for m in methods} == {"SNL", "TDP", "CADRL", "MB", "HH"}
+    assert all(m["studies"] == 2 for m in methods)
+
+    report = benchmarks.replication_report(db, benchmark)
+    (pair,) = report["replications"]
+    assert (pair["original"], pair["replication"]) == (DEMO_SLUG, REPLICATION_SLUG)
+    assert pair["effects"] and sum(pair["summary"].values()) == len(pair["effects"])
+
+    models = dependence_models.list_dependence_models(db, benchmark)
+    assert sorted(m.measure for m in models) == [
+        "competence_norm",
+        "discomfort_norm",
+        "warmth_norm",
+    ]
+    predictions = dependence_models.benchmark_predictions(db, benchmark)
+    assert predictions["label"].startswith("predicted from robot metrics (model ")
+    rows = predictions["rows"]
+    assert {(r["study"], r["condition"]) for r in rows} == {
+        (SIMULATION_SLUG, c) for c in ("SNL", "TDP", "CADRL", "MB")
+    }
+    assert len(rows) == 4 * 3 and all(r["pi_low"] < r["predicted"] < r["pi_high"] for r in rows)

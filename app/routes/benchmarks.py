@@ -1,0 +1,131 @@
+"""Benchmarks: studies compared across labs, their pooled comparison and replication report."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import PlainTextResponse, Response
+
+from app.deps import BenchmarkDep, ExperimenterUser, SessionDep, ViewerUser
+from app.errors import ERROR_RESPONSES
+from app.models.benchmark import BenchmarkCreate, BenchmarkPublic, BenchmarkStudyAdd
+from app.models.types import Slug
+from app.services import benchmarks as benchmark_service
+
+router = APIRouter(prefix="/api/benchmarks", tags=["benchmarks"], responses=ERROR_RESPONSES)
+
+ScenarioQuery = Annotated[
+    str | None, Query(description="only the condition trials of this scenario", max_length=64)
+]
+
+
+def _listed(text: str | None) -> list[str] | None:
+    return [part.strip() for part in text.split(",") if part.strip()] or None if text else None
+
+
+@router.get("", summary="List benchmarks with their member studies")
+def list_benchmarks(db: SessionDep, _user: ViewerUser) -> list[BenchmarkPublic]:
+    return [
+        benchmark_service.benchmark_public(db, b) for b in benchmark_service.list_benchmarks(db)
+    ]
+
+
+@router.post("", status_code=201, summary="Create a benchmark: the conditions it compares")
+def create_benchmark(
+    db: SessionDep, user: ExperimenterUser, body: BenchmarkCreate
+) -> BenchmarkPublic:
+    benchmark = benchmark_service.create_benchmark(db, benchmark_create=body, actor=user)
+    return benchmark_service.benchmark_public(db, benchmark)
+
+
+@router.get("/{slug}", summary="One benchmark: members, protocol hashes, condition maps")
+def get_benchmark(db: SessionDep, _user: ViewerUser, benchmark: BenchmarkDep) -> BenchmarkPublic:
+    return benchmark_service.benchmark_public(db, benchmark)
+
+
+@router.post(
+    "/{slug}/studies",
+    status_code=201,
+    summary="Add a study (refused, with the reason, when it cannot be pooled with the members)",
+)
+def add_study(
+    db: SessionDep, user: ExperimenterUser, benchmark: BenchmarkDep, body: BenchmarkStudyAdd
+) -> BenchmarkPublic:
+    benchmark_service.add_study(db, benchmark=benchmark, member_add=body, actor=user)
+    return benchmark_service.benchmark_public(db, benchmark)
+
+
+@router.delete("/{slug}/studies/{study_slug}", summary="Take a study out of the benchmark")
+def remove_study(
+    db: SessionDep, user: ExperimenterUser, benchmark: BenchmarkDep, study_slug: Slug
+) -> BenchmarkPublic:
+    benchmark_service.remove_study(db, benchmark=benchmark, study_slug=study_slug, actor=user)
+    return benchmark_service.benchmark_public(db, benchmark)
+
+
+@router.get(
+    "/{slug}/comparison",
+    summary="Pooled comparison: mixed models, EMMs, Holm contrasts, meta-analyses (JSON/CSV/LaTeX)",
+    response_model=None,
+    responses={
+        200: {
+            "description": "the document (?format=json), one table (csv) or the tables (latex)",
+            "content": {"application/json": {}, "text/csv": {}, "application/x-latex": {}},
+        }
+    },
+)
+def comparison(
+    db: SessionDep,
+    _user: ViewerUser,
+    benchmark: BenchmarkDep,
+    scenario: ScenarioQuery = None,
+    studies: Annotated[
+        str | None,
+        Query(description="comma-separated member slugs (default: every member)", max_length=4000),
+    ] = None,
+    measures: Annotated[
+        str | None,
+        Query(
+            description="comma-separated measures, e.g. warmth_norm,R_dist (default: every "
+            "RoSAS factor and robot metric)",
+            max_length=4000,
+        ),
+    ] = None,
+    method: Annotated[
+        benchmark_service.MeasureMethod, Query(description="tau^2 estimator of the meta-analyses")
+    ] = "REML",
+    format: Literal["json", "csv", "latex"] = "json",
+    table: Annotated[
+        benchmark_service.ComparisonTable,
+        Query(description="the table of format=csv (cells: the pooled cells)"),
+    ] = "cells",
+) -> dict[str, Any] | Response:
+    document, cells = benchmark_service.benchmark_comparison(
+        db,
+        benchmark,
+        scenario=scenario,
+        studies=_listed(studies),
+        measures=_listed(measures),
+        method=method,
+    )
+    if format == "json":
+        return document
+    text = benchmark_service.render_comparison(document, cells, format, table=table)
+    if format == "csv":
+        return PlainTextResponse(
+            text,
+            media_type="text/csv; charset=utf-8",
+            headers={"Content-Disposition": f'attachment; filename="{benchmark.slug}-{table}.csv"'},
+        )
+    return PlainTextResponse(text, media_type="application/x-latex; charset=utf-8")
+
+
+@router.get(
+    "/{slug}/replication",
+    summary="Replication report: each declared replication against its original, per effect",
+)
+def replication(
+    db: SessionDep, _user: ViewerUser, benchmark: BenchmarkDep, scenario: ScenarioQuery = None
+) -> dict[str, Any]:
+    return benchmark_service.replication_report(db, benchmark, scenario=scenario)
