@@ -7,9 +7,10 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
-from app.deps import BenchmarkDep, ExperimenterUser, SessionDep, ViewerUser
+from app.deps import BenchmarkDep, ExperimenterUser, RowId, SessionDep, ViewerUser
 from app.errors import ERROR_RESPONSES
 from app.models.benchmark import DependenceModelFit, DependenceModelPublic
+from app.models.types import MAX_ROW_ID
 from app.services import dependence_models as dependence_service
 
 router = APIRouter(tags=["benchmarks"], responses=ERROR_RESPONSES)
@@ -48,7 +49,8 @@ def predictions(
     _user: ViewerUser,
     benchmark: BenchmarkDep,
     model: Annotated[
-        int | None, Query(description="a model id (default: the newest model per factor)")
+        int | None,
+        Query(ge=1, le=MAX_ROW_ID, description="a model id (default: the newest model per factor)"),
     ] = None,
 ) -> dict[str, Any]:
     return dependence_service.benchmark_predictions(db, benchmark, model_id=model)
@@ -60,7 +62,7 @@ def predictions(
     response_class=Response,
     responses={200: {"content": {"application/json": {}}}},
 )
-def artefact(db: SessionDep, _user: ViewerUser, model_id: int) -> Response:
+def artefact(db: SessionDep, _user: ViewerUser, model_id: RowId) -> Response:
     row = dependence_service.get_dependence_model(db, model_id)
     name = f"dependence-{row.measure}-{row.name}-v{row.version}.json"
     return Response(

@@ -59,3 +59,12 @@ def test_fit_list_download_and_predict(
     # No simulation member: a labelled, empty table.
     assert predicted["model"]["id"] == model["id"] and predicted["rows"] == []
     assert predicted["label"] == model["label"]
+    # Ids a database cannot hold are refused by the API, not passed on (PostgreSQL's integer).
+    for bad in ("0", str(2**63)):
+        assert client.get(f"/api/dependence-models/{bad}", headers=viewer_headers).status_code == (
+            422
+        )
+        refused_id = client.get(
+            f"/api/benchmarks/bench/predictions?model={bad}", headers=viewer_headers
+        )
+        assert refused_id.status_code == 422
