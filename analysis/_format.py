@@ -1,4 +1,4 @@
-"""Cell formatting shared by the LaTeX tables and the HTML report.
+"""Cell formatting shared by the LaTeX tables and the HTML report, and JSON values of cells.
 
 Both render the same statistics document (:func:`analysis.statistics.study_statistics`), so a
 measure is named, and a number or p-value rounded, the same way in both: ``--`` stands for a
@@ -7,11 +7,25 @@ missing value.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
+from datetime import date, datetime
 from typing import Any
+
+import numpy as np
+import pandas as pd
 
 from analysis.rcm import METRICS
 
-__all__ = ["display_name", "integer", "number", "p_value"]
+__all__ = [
+    "display_name",
+    "integer",
+    "json_records",
+    "json_safe",
+    "json_value",
+    "number",
+    "p_value",
+]
 
 
 def display_name(name: Any) -> str:
@@ -111,3 +125,42 @@ def integer(value: Any) -> str:
     ('95', '--')
     """
     return "--" if value is None else str(int(value))
+
+
+def json_records(frame: pd.DataFrame) -> list[dict[str, Any]]:
+    """A frame's rows as JSON objects (:func:`json_value` of every cell)."""
+    return [
+        {str(key): json_value(value) for key, value in row.items()}
+        for row in frame.to_dict("records")
+    ]
+
+
+def json_value(value: Any) -> Any:
+    """A scalar as a JSON value: None for every kind of missing or non-finite number."""
+    if value is None or value is pd.NA or value is pd.NaT:
+        return None
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        number = float(value)
+        return number if math.isfinite(number) else None
+    if isinstance(value, pd.Timestamp | datetime | date):
+        return value.isoformat()
+    if isinstance(value, str):
+        return value
+    return json_safe(value)
+
+
+def json_safe(value: Any) -> Any:
+    """Nested mappings and sequences as JSON values (:func:`json_value` of every leaf)."""
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple | np.ndarray):
+        return [json_safe(v) for v in value]
+    if isinstance(value, str | int | float | bool | np.generic) or value is None:
+        return json_value(value)
+    if value is pd.NA or value is pd.NaT or isinstance(value, pd.Timestamp | datetime | date):
+        return json_value(value)
+    return str(value)

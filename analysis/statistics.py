@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from datetime import date, datetime
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from analysis import figures, mixed, quality, reliability, stats
+from analysis._format import json_records, json_safe
 from analysis.frames import (
     TRIAL_STATUS_COMPLETED,
     check_answers,
@@ -262,21 +262,21 @@ def study_statistics(
         "sample": _sample(participants),
         "reliability": reliability_tables,
         "caveats": _caveats(reliability_tables),
-        "table_1": _records(
+        "table_1": json_records(
             _stacked(
                 stats.anova_table(stats.aggregate_repeats(scores, raw), raw),
                 stats.anova_table(stats.aggregate_repeats(robot_trials, metrics), metrics),
             )
         ),
-        "rm_anova": _records(rm_anova),
-        "friedman": _records(both(stats.friedman_table)),
+        "rm_anova": json_records(rm_anova),
+        "friedman": json_records(both(stats.friedman_table)),
         "posthoc": {
-            "paired_t": _records(both(stats.posthoc_table)),
-            "wilcoxon": _records(both(stats.posthoc_table, parametric=False)),
+            "paired_t": json_records(both(stats.posthoc_table)),
+            "wilcoxon": json_records(both(stats.posthoc_table, parametric=False)),
         },
         "mixed_models": _mixed_models(scores, robot_trials, norm, metrics),
-        "table_2": _records(_table_2(parts, norm)),
-        "table_3": _records(
+        "table_2": json_records(_table_2(parts, norm)),
+        "table_3": json_records(
             stats.correlation_table(robot_trials, metrics, norm, unit=table_3_unit)
         ),
         "table_3_unit": table_3_unit,
@@ -291,7 +291,7 @@ def study_statistics(
             robot_baselines=robot_baselines,
         ),
     }
-    return _json_safe(result)
+    return json_safe(result)
 
 
 def descriptive_statistics(
@@ -344,9 +344,9 @@ def descriptive_statistics(
             n_answers, responses, trials, participants, parts.completed, parts.robot_trials
         ),
         "sample": _sample(participants),
-        "table_2": _records(_table_2(parts, norm)),
+        "table_2": json_records(_table_2(parts, norm)),
     }
-    return _json_safe(result)
+    return json_safe(result)
 
 
 # --------------------------------------------------------------------------------------------
@@ -455,8 +455,8 @@ def _mixed_models(
     )
     rows = []
     for group, tables in fitted:
-        emmeans, contrasts = _records(tables.emmeans), _records(tables.contrasts)
-        for model in _records(tables.models):
+        emmeans, contrasts = json_records(tables.emmeans), json_records(tables.contrasts)
+        for model in json_records(tables.models):
             measure = model.pop("measure")
             rows.append(
                 {
@@ -540,7 +540,7 @@ def _reliability(
         if not parts:
             return []
         frame = pd.concat(parts, ignore_index=True)
-        return _records(frame[["instrument", *[c for c in frame.columns if c != "instrument"]]])
+        return json_records(frame[["instrument", *[c for c in frame.columns if c != "instrument"]]])
 
     return {
         "alpha": first_instrument(overall),
@@ -645,7 +645,7 @@ def _planning(
         "power": power,
         "alpha": alpha,
         "note": _PLANNING_NOTE,
-        "rows": _records(planned),
+        "rows": json_records(planned),
         "n_required_max": int(factor_needs.max()) if len(factor_needs) else None,
     }
 
@@ -703,48 +703,11 @@ def data_quality(
     counts = flags["kind"].value_counts()
     return {
         "counts": {kind: int(counts.get(kind, 0)) for kind in QUALITY_KINDS},
-        "flags": _records(flags),
-        "minimum_times": [] if minimum_times is None else _records(minimum_times),
+        "flags": json_records(flags),
+        "minimum_times": [] if minimum_times is None else json_records(minimum_times),
     }
 
 
 # --------------------------------------------------------------------------------------------
 # JSON safety
 # --------------------------------------------------------------------------------------------
-
-
-def _records(frame: pd.DataFrame) -> list[dict[str, Any]]:
-    return [
-        {str(key): _json_value(value) for key, value in row.items()}
-        for row in frame.to_dict("records")
-    ]
-
-
-def _json_value(value: Any) -> Any:
-    """A scalar as a JSON value: None for every kind of missing or non-finite number."""
-    if value is None or value is pd.NA or value is pd.NaT:
-        return None
-    if isinstance(value, bool | np.bool_):
-        return bool(value)
-    if isinstance(value, int | np.integer):
-        return int(value)
-    if isinstance(value, float | np.floating):
-        number = float(value)
-        return number if math.isfinite(number) else None
-    if isinstance(value, pd.Timestamp | datetime | date):
-        return value.isoformat()
-    if isinstance(value, str):
-        return value
-    return _json_safe(value)
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple | np.ndarray):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, str | int | float | bool | np.generic) or value is None:
-        return _json_value(value)
-    if value is pd.NA or value is pd.NaT or isinstance(value, pd.Timestamp | datetime | date):
-        return _json_value(value)
-    return str(value)

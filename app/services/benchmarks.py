@@ -24,13 +24,13 @@ import itertools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from datetime import date, datetime
 from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
 from sqlmodel import Session, col, select
 
+from analysis._format import json_records, json_value
 from analysis.rcm import METRICS
 from app.errors import Conflict, InvalidInput, NotFound
 from app.instruments import load_instrument
@@ -543,14 +543,14 @@ def comparison_of_cells(
         except (ValueError, np.linalg.LinAlgError) as exc:
             notes.append(f"{measure}: the pooled mixed model could not be fitted ({exc}).")
         else:
-            models += _records(fit.models)
-            emmeans += _with_counts(_records(fit.emmeans), rows)
-            contrasts += _records(fit.contrasts)
+            models += json_records(fit.models)
+            emmeans += _with_counts(json_records(fit.emmeans), rows)
+            contrasts += json_records(fit.contrasts)
         for a, b in itertools.combinations(levels, 2):
             per_study = paired_contrast_effects(rows, value=measure, a=a, b=b)
             no_spread = per_study[~(per_study["variance"] > 0)]
             per_study = per_study[per_study["variance"] > 0]
-            effects += [{"measure": measure, "a": a, "b": b, **r} for r in _records(per_study)]
+            effects += [{"measure": measure, "a": a, "b": b, **r} for r in json_records(per_study)]
             if len(per_study) < 2:
                 continue
             pooled = asdict(
@@ -894,26 +894,5 @@ def replication_report(
 # --------------------------------------------------------------------------------------------
 
 
-def _records(frame: pd.DataFrame) -> list[dict[str, Any]]:
-    return [_json_values(row) for row in frame.to_dict("records")]
-
-
 def _json_values(row: Mapping[str, Any]) -> dict[str, Any]:
-    return {str(k): _json_value(v) for k, v in row.items()}
-
-
-def _json_value(value: Any) -> Any:
-    """None for every missing or non-finite number; NumPy scalars as Python ones."""
-    if value is None or value is pd.NA or value is pd.NaT:
-        return None
-    if isinstance(value, bool | np.bool_):
-        return bool(value)
-    if isinstance(value, int | np.integer):
-        return int(value)
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(float(value)) else None
-    if isinstance(value, datetime | date | pd.Timestamp):
-        return value.isoformat()
-    if isinstance(value, tuple | list):
-        return [_json_value(v) for v in value]
-    return value if isinstance(value, str) else str(value)
+    return {str(k): json_value(v) for k, v in row.items()}

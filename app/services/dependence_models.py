@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 import sqlalchemy as sa
 from sqlmodel import Session, col, select
 
-from analysis.dependence import DependenceModel, fit_dependence
 from analysis.rcm import METRICS, trial_metrics
 from app.errors import InvalidInput, NotFound
 from app.models import RobotSummary, Study, SummaryStatus, Trial, TrialKind, TrialStatus, User
@@ -43,6 +42,9 @@ from app.services.audit import record_event
 from app.services.benchmarks import pooled_cells
 from app.services.studies import study_conditions
 from app.services.trial_inputs import gather_trial_inputs
+
+if TYPE_CHECKING:  # scipy and scikit-learn load when a model is fitted or read, not at start
+    from analysis.dependence import DependenceModel
 
 __all__ = [
     "DEFAULT_METRICS",
@@ -125,6 +127,8 @@ def fit_dependence_models(
     unknown = [m for m in metrics if m not in METRICS]
     if unknown:
         raise InvalidInput(f"No robot metric {unknown}; metrics: {list(METRICS)}.")
+    from analysis.dependence import fit_dependence
+
     rows = []
     for measure in measures:
         try:
@@ -193,6 +197,8 @@ def get_dependence_model(session: Session, model_id: int) -> DependenceModelRow:
 
 def dependence_model_of(row: DependenceModelRow) -> DependenceModel:
     """The stored artefact as a model again."""
+    from analysis.dependence import DependenceModel
+
     return DependenceModel.from_json(row.artefact)
 
 

@@ -55,10 +55,11 @@ class Rscript:
     def __init__(self, executable: str) -> None:
         self.executable = executable
 
-    def run(self, script: str, export_dir: Path) -> dict[str, Any]:
+    def run(self, script: str, export_dir: Path, *options: str) -> Any:
+        """``options``: the script's ``--name=value`` arguments (e.g. ``--measures=a,b``)."""
         out = export_dir / f"{Path(script).stem}.r.json"
         done = subprocess.run(
-            [self.executable, str(SCRIPTS / script), str(export_dir), str(out)],
+            [self.executable, str(SCRIPTS / script), str(export_dir), str(out), *options],
             capture_output=True,
             text=True,
             timeout=RSCRIPT_TIMEOUT_S,

@@ -2,12 +2,32 @@
 # filters of the statistics (the same rows hcbench analyses), using nothing but the files.
 suppressPackageStartupMessages(library(jsonlite))
 
+# Options --measures=a,b and --levels=a,b (pooled.R, meta.R) may come anywhere: a benchmark's
+# cells CSV has more columns than the measures asked of it, and its conditions have the
+# benchmark's order (the direction of each contrast), not the alphabet's.
 export_dir_arg <- function() {
-  args <- commandArgs(trailingOnly = TRUE)
+  all <- commandArgs(trailingOnly = TRUE)
+  options <- grepl("^--[a-z]+=", all)
+  args <- all[!options]
   if (length(args) < 1) {
-    stop("usage: Rscript SCRIPT.R EXPORT_DIR [OUT.json] (EXPORT_DIR from `hcbench export SLUG --out DIR`)")
+    stop("usage: Rscript SCRIPT.R EXPORT_DIR [OUT.json] [--measures=a,b] [--levels=a,b] (EXPORT_DIR from `hcbench export SLUG --out DIR`)")
   }
-  list(dir = args[[1]], out = if (length(args) >= 2) args[[2]] else NA_character_)
+  listed <- function(name) {
+    given <- sub(paste0("^--", name, "="), "", grep(paste0("^--", name, "="), all, value = TRUE))
+    if (length(given) == 0) NULL else strsplit(given[[length(given)]], ",", fixed = TRUE)[[1]]
+  }
+  list(dir = args[[1]], out = if (length(args) >= 2) args[[2]] else NA_character_,
+       measures = listed("measures"), levels = listed("levels"))
+}
+
+# The measures to analyse: those of --measures, else every column but the keys.
+measure_columns <- function(cells, args) {
+  if (!is.null(args$measures)) {
+    missing <- setdiff(args$measures, names(cells))
+    if (length(missing)) stop(sprintf("no column %s in cells.csv", paste(missing, collapse = ", ")))
+    return(args$measures)
+  }
+  setdiff(names(cells), c("study", "participant", "condition"))
 }
 
 read_export <- function(dir, name) {

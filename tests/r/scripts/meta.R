@@ -1,13 +1,14 @@
 # Random-effects meta-analysis of per-study paired contrasts with metafor, from a cells CSV
 # (one row per study x participant x condition, one column per measure): what an analyst does
-# with a benchmark's pooled cells. Usage: Rscript meta.R DIR OUT.json (reads DIR/cells.csv).
+# with a benchmark's pooled cells. Usage: Rscript meta.R DIR OUT.json [--measures=a,b]
+# [--levels=a,b] (reads DIR/cells.csv; --levels orders the conditions, default alphabetical).
 suppressPackageStartupMessages({ library(metafor); library(jsonlite) })
 script_dir <- dirname(normalizePath(sub("^--file=", "", grep("^--file=", commandArgs(FALSE), value = TRUE)[1])))
 source(file.path(script_dir, "common.R"))
 args <- export_dir_arg()
 cells <- read_export(args$dir, "cells")
-measures <- setdiff(names(cells), c("study", "participant", "condition"))
-levels <- sort(unique(cells$condition))
+measures <- measure_columns(cells, args)
+levels <- if (is.null(args$levels)) sort(unique(cells$condition)) else args$levels
 out <- list()
 for (m in measures) {
   for (i in seq_len(length(levels) - 1)) for (j in (i + 1):length(levels)) {
@@ -16,9 +17,13 @@ for (m in measures) {
     wb <- cells[cells$condition == b, c("study", "participant", m)]
     pairs <- merge(wa, wb, by = c("study", "participant"))
     pairs$d <- pairs[[paste0(m, ".x")]] - pairs[[paste0(m, ".y")]]
+    pairs <- pairs[!is.na(pairs$d), ]  # e.g. a robot metric has no value in a human condition
+    if (nrow(pairs) == 0) next
     per <- do.call(rbind, lapply(split(pairs$d, pairs$study), function(d)
       data.frame(yi = mean(d), vi = var(d) / length(d), n = length(d))))
-    per <- per[per$n >= 2, ]
+    # A study needs 2 pairs and some spread to have a sampling variance; pooling needs 2 studies.
+    per <- per[per$n >= 2 & per$vi > 0, ]
+    if (nrow(per) < 2) next
     for (method in c("REML", "DL")) {
       fit <- rma(yi, vi, data = per, method = method, control = list(threshold = 1e-14, maxiter = 10000))
       pr <- predict(fit)

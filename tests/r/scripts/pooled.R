@@ -1,7 +1,8 @@
 # Pooled mixed model over studies with lme4: condition fixed, participants nested in studies
 # (random intercepts of study and participant-within-study). LRT of condition from ML fits,
 # EMMs and Holm pairwise contrasts from the REML fit (emmeans, asymptotic df).
-# Usage: Rscript pooled.R DIR OUT.json (reads DIR/cells.csv: study, participant, condition, measures).
+# Usage: Rscript pooled.R DIR OUT.json [--measures=a,b] [--levels=a,b] (reads DIR/cells.csv:
+# study, participant, condition, measures; --levels orders the conditions, default alphabetical).
 script_dir <- dirname(normalizePath(sub("^--file=", "", grep("^--file=", commandArgs(FALSE), value = TRUE)[1])))
 source(file.path(script_dir, "common.R"))
 suppressPackageStartupMessages({ library(lme4); library(emmeans) })
@@ -9,10 +10,10 @@ control <- lmerControl(optimizer = "bobyqa", optCtrl = list(rhobeg = 2e-4, rhoen
 fit <- function(...) suppressMessages(lmer(...))
 args <- export_dir_arg()
 cells <- read_export(args$dir, "cells")
-cells$condition <- factor(cells$condition)
-measures <- setdiff(names(cells), c("study", "participant", "condition"))
+cells$condition <- if (is.null(args$levels)) factor(cells$condition) else factor(cells$condition, levels = args$levels)
+measures <- measure_columns(cells, args)
 out <- lapply(measures, function(dv) {
-  data <- cells[!is.na(cells[[dv]]), ]
+  data <- droplevels(cells[!is.na(cells[[dv]]), ])  # a condition without values: no level
   formula <- as.formula(paste0(dv, " ~ condition + (1 | study/participant)"))
   null_formula <- as.formula(paste0(dv, " ~ 1 + (1 | study/participant)"))
   full_ml <- fit(formula, data = data, REML = FALSE, control = control)
