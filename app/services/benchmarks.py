@@ -429,7 +429,11 @@ def member_cells(
     ``condition`` becomes the benchmark label and ``study_condition`` keeps the study's own
     code; conditions mapped to None are left out.
     """
-    loaded = load_study_frames(session, study, with_answers=False, robot_lists=False)
+    # Stored factor scores (app.services.response_scores): no answer is read, and a response
+    # without a current stored row is scored from its answers as before.
+    loaded = load_study_frames(
+        session, study, with_answers=False, robot_lists=False, stored_scores=True
+    )
     frames, _ = filter_frames(loaded, scenario=scenario)
     cells = cells_frame(frames)
     cells.insert(0, "study", study.slug)
