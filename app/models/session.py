@@ -209,6 +209,17 @@ class RobotBaselineCreate(BaseModel):
     )
 
 
+class SimulationRunsCreate(RobotBaselineCreate):
+    """Runs of a simulation study (issue 18) for a simulator to start, run and stop."""
+
+    count: int = PydanticField(default=1, ge=1, le=1000, description="how many runs to plan")
+
+
+class SimulationRunsPlanned(BaseModel):
+    trial_ids: list[int] = PydanticField(description="the planned runs, in run order")
+    robot_id: str | None = PydanticField(description="the robot that runs them (the protocol's)")
+
+
 class MarkerPublic(BaseModel):
     id: int
     kind: MarkerKind

@@ -7,11 +7,13 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
-from app.deps import BenchmarkDep, ExperimenterUser, RowId, SessionDep, ViewerUser
+from app.deps import BenchmarkDep, ExperimenterUser, RowId, SessionDep, StudyDep, ViewerUser
 from app.errors import ERROR_RESPONSES
 from app.models.benchmark import DependenceModelFit, DependenceModelPublic
+from app.models.session import SimulationRunsCreate, SimulationRunsPlanned
 from app.models.types import MAX_ROW_ID
 from app.services import dependence_models as dependence_service
+from app.services.simulation_runs import plan_simulation_runs
 
 router = APIRouter(tags=["benchmarks"], responses=ERROR_RESPONSES)
 
@@ -69,4 +71,26 @@ def artefact(db: SessionDep, _user: ViewerUser, model_id: RowId) -> Response:
         row.artefact,
         media_type="application/json",
         headers={"Content-Disposition": f'attachment; filename="{name}"'},
+    )
+
+
+@router.post(
+    "/api/studies/{slug}/simulation-runs",
+    status_code=201,
+    summary="Plan robot runs of a simulation study (start, summary, stop as any robot trial)",
+)
+def plan_runs(
+    db: SessionDep, user: ExperimenterUser, study: StudyDep, body: SimulationRunsCreate
+) -> SimulationRunsPlanned:
+    trials = plan_simulation_runs(
+        db,
+        study=study,
+        condition_code=body.condition,
+        scenario=body.scenario,
+        count=body.count,
+        actor=user,
+    )
+    return SimulationRunsPlanned(
+        trial_ids=[t.id for t in trials if t.id is not None],
+        robot_id=trials[0].robot_id if trials else None,
     )
