@@ -4,14 +4,27 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query
-from fastapi.responses import PlainTextResponse, Response
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import PlainTextResponse, Response, StreamingResponse
+from starlette.concurrency import run_in_threadpool
 
-from app.deps import BenchmarkDep, ExperimenterUser, SessionDep, ViewerUser
-from app.errors import ERROR_RESPONSES
+from app.deps import (
+    BenchmarkDep,
+    EngineDep,
+    ExperimenterUser,
+    SessionDep,
+    UploadSlotDep,
+    ViewerUser,
+)
+from app.errors import ERROR_RESPONSES, ErrorResponse
 from app.models.benchmark import BenchmarkCreate, BenchmarkPublic, BenchmarkStudyAdd
 from app.models.types import Slug
-from app.services import benchmarks as benchmark_service
+from app.routes.exports import _uploaded_bundle
+from app.services import (
+    benchmark_bundles as benchmark_bundle_service,
+    benchmarks as benchmark_service,
+    bundles as bundle_service,
+)
 
 router = APIRouter(prefix="/api/benchmarks", tags=["benchmarks"], responses=ERROR_RESPONSES)
 
@@ -129,3 +142,60 @@ def replication(
     db: SessionDep, _user: ViewerUser, benchmark: BenchmarkDep, scenario: ScenarioQuery = None
 ) -> dict[str, Any]:
     return benchmark_service.replication_report(db, benchmark, scenario=scenario)
+
+
+@router.get(
+    "/{slug}/bundle.zip",
+    summary="The benchmark bundle: benchmark.json, comparison.json, each member's study bundle",
+    response_class=StreamingResponse,
+)
+def export_benchmark_bundle(
+    engine: EngineDep, _user: ViewerUser, benchmark: BenchmarkDep
+) -> StreamingResponse:
+    file = benchmark_bundle_service.build_benchmark_bundle(engine, benchmark)
+    return StreamingResponse(
+        bundle_service.iter_file(file),
+        media_type="application/zip",
+        headers={"Content-Disposition": f'attachment; filename="{benchmark.slug}-benchmark.zip"'},
+    )
+
+
+@router.post(
+    "/import",
+    status_code=201,
+    summary="Create a benchmark and its member studies from a benchmark bundle",
+    responses={
+        429: {
+            "model": ErrorResponse,
+            "description": "HCBENCH_MAX_CONCURRENT_UPLOADS imports are being read: wait "
+            "Retry-After seconds",
+        }
+    },
+)
+async def import_benchmark_bundle(
+    request: Request,
+    db: SessionDep,
+    user: ExperimenterUser,
+    _slot: UploadSlotDep,
+    prefix: Annotated[
+        str,
+        Query(
+            description="put before every member study's slug (a taken slug is refused)",
+            max_length=32,
+        ),
+    ] = "",
+    slug: Annotated[Slug | None, Query(description="default: the bundle's benchmark slug")] = None,
+) -> BenchmarkPublic:
+    upload = await _uploaded_bundle(request)
+    try:
+        benchmark = await run_in_threadpool(
+            benchmark_bundle_service.import_benchmark_bundle,
+            db,
+            upload,
+            prefix=prefix,
+            slug=slug,
+            actor=user,
+        )
+    finally:
+        upload.close()
+    return benchmark_service.benchmark_public(db, benchmark)

@@ -244,7 +244,8 @@ class _Bundle:
     the declared size nor the member's limit (declared sizes can lie).
     """
 
-    def __init__(self, data: IO[bytes]) -> None:
+    def __init__(self, data: IO[bytes], *, schema: str = BUNDLE_SCHEMA) -> None:
+        # ``schema``: a benchmark bundle (app.services.benchmark_bundles) is checked the same way.
         try:
             _check_directory(data)
             self.archive = zipfile.ZipFile(data)
@@ -267,11 +268,11 @@ class _Bundle:
         self.infos = {info.filename: info for info in infos}
         self.names = set(names)
         self.manifest = self.json("manifest.json", checked=False)
-        if self.manifest.get("schema") != BUNDLE_SCHEMA or not isinstance(
+        if self.manifest.get("schema") != schema or not isinstance(
             self.manifest.get("files"), dict
         ):
             raise InvalidInput(
-                f"manifest.json is not an {BUNDLE_SCHEMA} manifest; use a bundle made by hcbench."
+                f"manifest.json is not an {schema} manifest; use a bundle made by hcbench."
             )
 
     def chunks(self, name: str) -> Iterator[bytes]:

@@ -171,6 +171,8 @@ POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("DELETE", "/api/benchmarks/{slug}/studies/{study_slug}"): EXPERIMENTER,
     ("GET", "/api/benchmarks/{slug}/comparison"): VIEWER,
     ("GET", "/api/benchmarks/{slug}/replication"): VIEWER,
+    ("GET", "/api/benchmarks/{slug}/bundle.zip"): VIEWER,
+    ("POST", "/api/benchmarks/import"): EXPERIMENTER,
     # The benchmark pages: viewers read them; they show write controls to experimenters.
     ("GET", "/benchmarks"): VIEWER,
     ("GET", "/benchmarks/{slug}"): VIEWER,
@@ -179,6 +181,8 @@ POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("GET", "/api/benchmarks/{slug}/dependence-models"): VIEWER,
     ("GET", "/api/benchmarks/{slug}/predictions"): VIEWER,
     ("GET", "/api/dependence-models/{model_id}"): VIEWER,
+    # Simulation runs: an experimenter (or the simulator on their token) plans them.
+    ("POST", "/api/studies/{slug}/simulation-runs"): EXPERIMENTER,
 }
 
 # Rules by path prefix, for families of routes (none today: every route has its own entry).
