@@ -14,10 +14,10 @@ import io
 import tempfile
 from pathlib import Path
 
-import sqlalchemy as sa
-from sqlmodel import Session, SQLModel, select
+from sqlmodel import Session, select
 
 from analysis.synthetic import synthetic_study
+from app.db import make_engine, upgrade_database
 from app.models import Participant, Study
 from app.models.benchmark import Benchmark, BenchmarkCreate, BenchmarkStudyAdd, DependenceModelFit
 from app.models.study import StudyCreate
@@ -79,9 +79,10 @@ def _replication_bundle() -> bytes:
     from app.services.bundles import build_bundle
 
     with tempfile.TemporaryDirectory(prefix="hcbench-demo-") as folder:
-        engine = sa.create_engine(f"sqlite:///{Path(folder) / 'lab-b.sqlite'}")
+        url = f"sqlite:///{Path(folder) / 'lab-b.sqlite'}"
+        upgrade_database(url)  # the other lab's database: the schema only through migrations
+        engine = make_engine(url)
         try:
-            SQLModel.metadata.create_all(engine)  # a throwaway database: no migrations needed
             with Session(engine) as scratch:
                 study = create_study(
                     scratch,
