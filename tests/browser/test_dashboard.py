@@ -200,7 +200,13 @@ def test_results_and_live_map_follow_the_bus_and_the_tablet(
         timeout=LIVE_TIMEOUT_MS,
     )
     LATENCIES_MS["results after tablet submit"] = (time.monotonic() - tapped) * 1000
-    assert results.inner_html("[data-table='alpha']") != before
+    # Alpha needs every item: the first view after the answer shows the fresh descriptives
+    # and the previous alpha marked updating; the recomputed view follows.
+    results.wait_for_function(
+        "before => document.querySelector(\"[data-table='alpha']\").innerHTML !== before",
+        arg=before,
+        timeout=LIVE_TIMEOUT_MS,
+    )
     results.wait_for_selector("[data-figure='factor_means'] .main-svg")
     results.screenshot(path=str(artifacts_dir / "results-live.png"), full_page=True)
     tablet_context.close()

@@ -21,7 +21,9 @@ def test_sign_in_and_see_the_demo_study(page, live_server, artifacts_dir) -> Non
     sign_in(page, live_server)
     studies = page.get_by_test_id("study-list")
     assert "Demo: carton task" in studies.inner_text()
-    assert [chip.inner_text() for chip in page.locator(".chip").all()] == [
+    # The demo study's conditions (the demo benchmark's other studies are listed beside it).
+    demo_chips = page.locator('li.study[data-slug="demo"] .chip')
+    assert [chip.inner_text() for chip in demo_chips.all()] == [
         "SNL",
         "TDP",
         "CADRL",

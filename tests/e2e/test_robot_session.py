@@ -4,6 +4,7 @@ runs it over Zenoh, its summary lands on the trial, and the trial gets its six m
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -150,7 +151,8 @@ def test_the_real_server_process_takes_summaries_and_shuts_down_cleanly(tmp_path
         out = hcbench(
             ["robot-publish", str(summary), "--robot", "robot-1", "--connect", endpoint], env
         )
-        assert out.startswith("Stored as summary #1")
+        # The demo's simulation study holds summaries too: the id is whatever comes next.
+        assert re.match(r"Stored as summary #\d+", out), out
         # robot-1's only: the demo study's synthetic summaries come from "synthetic-robot".
         listed = httpx.get(
             f"{server.base_url}/api/robot-summaries?robot=robot-1",
