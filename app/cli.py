@@ -108,7 +108,7 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     from app.services.demo import load_demo_study
 
     with session_scope(_engine(settings)) as session:
-        study = load_demo_study(session)
+        study = load_demo_study(session, with_benchmark=True)
     print(
         "Loaded the demo study with 20 synthetic participants (marked synthetic), its "
         "imported replication, a simulation study and the benchmark carton-task."
@@ -138,7 +138,7 @@ def cmd_setup(args: argparse.Namespace, settings: Settings) -> int:
                 flush=True,
             )
         if database_is_empty(session):
-            load_demo_study(session)
+            load_demo_study(session, with_benchmark=True)
             print(
                 "Loaded the demo study (20 synthetic participants) and the benchmark "
                 "carton-task (a replication, a simulation study, dependence models).",

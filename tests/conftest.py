@@ -26,6 +26,15 @@ from tests.support.databases import (
     truncate_all,
 )
 
+
+def clear_in_process_caches() -> None:
+    from app.services.benchmarks import COMPARISON_CACHE, MEMBER_CELLS_CACHE
+    from app.services.results import RESULTS_CACHE, TRIAL_SIDE_CACHE
+
+    for cache in (RESULTS_CACHE, TRIAL_SIDE_CACHE, MEMBER_CELLS_CACHE, COMPARISON_CACHE):
+        cache.clear()
+
+
 TEST_SECRET = "test-secret-key-that-is-long-enough-0123456789"
 
 
@@ -58,6 +67,9 @@ def database_url(
         return fresh_sqlite_copy(sqlite_template, tmp_path)
     assert postgres_database is not None
     truncate_all(postgres_database)
+    # Emptying restarts the sequences, so the next test's ids (and the data versions the
+    # in-process caches are keyed by) repeat the last test's: forget what was cached.
+    clear_in_process_caches()
     return postgres_database
 
 

@@ -47,6 +47,7 @@ from app.services.audit import record_event
 from app.services.export_datasets import cells_frame
 from app.services.frame_loader import load_study_frames, protocol_sha256
 from app.services.protocols import study_protocol
+from app.services.results import ResultsCache, study_data_version
 from app.services.studies import get_study, study_conditions
 from app.services.study_filters import filter_frames
 
@@ -417,6 +418,14 @@ def benchmark_public(session: Session, benchmark: Benchmark) -> BenchmarkPublic:
 # --------------------------------------------------------------------------------------------
 
 
+#: Each member's cells per version of that member's data (:func:`member_cells`): after a change
+#: to one study the benchmark re-reads that member only. 50 members x a few scenarios; a
+#: member's frame is one row per participant and condition.
+MEMBER_CELLS_CACHE = ResultsCache(size=256)
+#: Whole comparison documents per filters and versions of every member's data.
+COMPARISON_CACHE = ResultsCache(size=16)
+
+
 def member_cells(
     session: Session,
     study: Study,
@@ -427,8 +436,32 @@ def member_cells(
     """A member's ``cells`` (the export's frame, default filters), relabelled, with ``study``.
 
     ``condition`` becomes the benchmark label and ``study_condition`` keeps the study's own
-    code; conditions mapped to None are left out.
+    code; conditions mapped to None are left out. Kept in :data:`MEMBER_CELLS_CACHE` while
+    the study's data are unchanged (:func:`study_data_version`); the frame returned is shared,
+    so callers copy before changing it.
     """
+    key = (
+        _database(session),
+        study.id,
+        tuple(sorted(condition_map.items())),
+        scenario,
+        study_data_version(session, study.id),
+    )
+    return MEMBER_CELLS_CACHE.get(
+        key, lambda: _read_member_cells(session, study, condition_map, scenario)
+    )
+
+
+def _database(session: Session) -> str:
+    return session.get_bind().url.render_as_string(hide_password=True)
+
+
+def _read_member_cells(
+    session: Session,
+    study: Study,
+    condition_map: Mapping[str, str | None],
+    scenario: str | None,
+) -> pd.DataFrame:
     # Stored factor scores (app.services.response_scores): no answer is read, and a response
     # without a current stored row is scored from its answers as before.
     loaded = load_study_frames(
@@ -643,8 +676,47 @@ def benchmark_comparison(
     """The pooled comparison document (``COMPARISON_SCHEMA``) and the pooled cells behind it.
 
     ``measures`` (default: every RoSAS factor on the 0..1 scale, then every robot metric)
-    limits the models to those named.
+    limits the models to those named. Kept in :data:`COMPARISON_CACHE` while neither the
+    benchmark's members nor any member's data change; both are shared, not to be changed.
     """
+    members = tuple(
+        (
+            m.study.id,
+            m.study.kind,
+            tuple(sorted(m.row.condition_map.items())),
+            m.row.replication_of_study_id,
+            study_data_version(session, m.study.id),
+        )
+        for m in _members(session, benchmark)
+    )
+    key = (
+        _database(session),
+        benchmark.id,
+        benchmark.name,
+        tuple(benchmark.conditions),
+        members,
+        scenario,
+        tuple(studies) if studies else None,
+        tuple(measures) if measures else None,
+        method,
+    )
+    return COMPARISON_CACHE.get(
+        key,
+        lambda: _compute_comparison(
+            session, benchmark, scenario=scenario, studies=studies, measures=measures, method=method
+        ),
+    )
+
+
+def _compute_comparison(
+    session: Session,
+    benchmark: Benchmark,
+    *,
+    scenario: str | None,
+    studies: Sequence[str] | None,
+    measures: Sequence[str] | None,
+    method: MeasureMethod,
+) -> tuple[dict[str, Any], pd.DataFrame]:
     cells, members, left_out = pooled_cells(session, benchmark, scenario=scenario, studies=studies)
     chosen = list(measures) if measures else None
     measures = _measures(cells)

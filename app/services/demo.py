@@ -46,11 +46,12 @@ SIMULATION_SEED = 23
 DEPENDENCE_MODEL_NAME = "rosas-from-metrics"
 
 
-def load_demo_study(session: Session, *, with_benchmark: bool = True) -> Study | None:
+def load_demo_study(session: Session, *, with_benchmark: bool = False) -> Study | None:
     """Create the demo study and fill it with synthetic data; None if it had data already.
 
     A demo study that exists without participants (made before demo data existed) is filled.
-    ``with_benchmark`` also loads :func:`load_demo_benchmark`.
+    ``with_benchmark`` also loads :func:`load_demo_benchmark` (what `hcbench setup` and
+    `hcbench demo` ship; seconds of CPU a caller that needs only the study does not spend).
     """
     study = session.exec(select(Study).where(Study.slug == DEMO_SLUG)).first()
     if study is None:

@@ -252,6 +252,21 @@ def data_version(session: Session) -> tuple[Any, ...]:
     return tuple(session.exec(select(*newest)).one())
 
 
+def study_data_version(session: Session, study_id: int) -> tuple[Any, ...]:
+    """:func:`data_version` of one study: what a change to another study leaves alone.
+
+    Every change a service makes to a study writes an audit event naming it, in the same
+    transaction; bulk writes (demo data, bundle imports) add rows whose newest ids per study
+    move as well. Each is a ``max(id)`` over the table's study index.
+    """
+    tables = (AuditEvent, Participant, StudySession, Trial, Response, RobotSummary)
+    newest = [
+        sa.select(sa.func.max(table.id)).where(table.study_id == study_id).scalar_subquery()
+        for table in tables
+    ]
+    return tuple(session.exec(select(*newest)).one())
+
+
 class ResultsCache:
     """A small in-process LRU cache of computed views (and quality counts), one computation
     per key at a time.

@@ -7,7 +7,13 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.support.server import hcbench, running_server, server_env, setup_and_read_admin
+from tests.support.server import (
+    hcbench,
+    running_server,
+    server_env,
+    set_up_like_hcbench_setup,
+    setup_and_read_admin,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -81,7 +87,7 @@ def test_protocol_export_and_import_round_trip(tmp_path: Path) -> None:
     import yaml
 
     env = server_env(tmp_path)
-    setup_and_read_admin(env)
+    set_up_like_hcbench_setup(env)  # `hcbench setup` itself: the test above
     out = tmp_path / "demo.yaml"
     printed = hcbench(["protocol", "export", "demo", "--out", str(out)], env)
     exported = yaml.safe_load(out.read_text())
@@ -102,7 +108,7 @@ def test_setup_loads_the_demo_data_and_stats_and_export_read_it(tmp_path: Path) 
     import pandas as pd
 
     env = server_env(tmp_path)
-    setup_and_read_admin(env)
+    set_up_like_hcbench_setup(env)  # what `hcbench setup` left, from this process's real run
     stats = json.loads(hcbench(["stats", "demo"], env))
     assert stats["n"]["participants"] == 20 and stats["synthetic"] is True
     # Reference: the paper's Table II, CADRL warmth 0.30 (analysis.synthetic.PAPER_TABLE_II).

@@ -21,6 +21,7 @@ from tests.support.server import (
     RunningServer,
     create_token_in_process,
     running_server,
+    server_client,
     server_env,
     set_up_like_hcbench_setup,
 )
@@ -79,9 +80,7 @@ class LiveServer:
     def api(self) -> httpx.Client:
         """An API client authenticated with a fresh admin token (an experimenter's script)."""
         token = create_token_in_process(self.env, self.admin_username, "browser-test")
-        return httpx.Client(
-            base_url=self.url, headers={"Authorization": f"Bearer {token}"}, timeout=10
-        )
+        return server_client(self.url, headers={"Authorization": f"Bearer {token}"}, timeout=10)
 
 
 def close_pages(browser) -> None:  # type: ignore[no-untyped-def]

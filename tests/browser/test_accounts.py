@@ -23,6 +23,7 @@ from tests.browser.conftest import (
     sign_in,
     submit_sign_in,
 )
+from tests.support.server import server_client
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -188,7 +189,7 @@ def test_a_user_creates_uses_and_revokes_a_token_and_changes_their_password(  # 
     row = page.locator("tr", has_text="laptop analysis")
     expect(row.locator("td").nth(3)).to_have_text("—")  # never used yet
 
-    with httpx.Client(base_url=server.url, timeout=SLOW_MS / 1000) as script:
+    with server_client(server.url, timeout=SLOW_MS / 1000) as script:
         headers = {"Authorization": f"Bearer {secret}"}
         assert script.get("/api/me", headers=headers).json()["username"] == TOKEN_USER
         page.goto(f"{server.url}/account")

@@ -17,7 +17,7 @@ import pytest
 from hcbench_robot.client import RobotClient
 from tests.browser.conftest import sign_in, sign_in_as
 from tests.factories import summary_document
-from tests.support.server import create_token_in_process
+from tests.support.server import create_token_in_process, server_client
 from tests.support.waiting import wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -162,9 +162,7 @@ def test_a_viewer_sees_no_write_controls_and_the_api_refuses_its_writes(
     context.close()
 
     token = create_token_in_process(live.env, "watcher", "viewer-test")
-    viewer = httpx.Client(
-        base_url=live.url, headers={"Authorization": f"Bearer {token}"}, timeout=10
-    )
+    viewer = server_client(live.url, headers={"Authorization": f"Bearer {token}"}, timeout=10)
     refused = viewer.put(f"{state_url}/notes", json={"notes": "overwritten"})
     assert refused.status_code == 403, refused.text
     assert notes() == "calm participant"

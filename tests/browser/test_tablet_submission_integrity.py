@@ -10,6 +10,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
+from tests.support.server import server_client
 from tests.support.web import csrf_token_in
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -22,7 +23,7 @@ def run_trial(api, trial_id: int) -> None:  # type: ignore[no-untyped-def]
 
 def other_tablet(url: str, code: str) -> httpx.Client:
     """A second tablet of the visit, paired over HTTP as a browser would."""
-    tablet = httpx.Client(base_url=url, timeout=10)
+    tablet = server_client(url, timeout=10)
     csrf = csrf_token_in(tablet.get("/tablet").text)
     tablet.headers["X-CSRF-Token"] = csrf
     assert tablet.post("/api/tablet/pair", json={"code": code}).status_code == 200

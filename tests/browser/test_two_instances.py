@@ -21,6 +21,7 @@ from tests.support.databases import postgres_server_url, private_postgres_databa
 from tests.support.server import (
     create_token_in_process,
     running_server,
+    server_client,
     server_env,
     setup_and_read_admin,
 )
@@ -59,8 +60,8 @@ def test_an_event_on_one_instance_reaches_a_browser_on_the_other(
             running_server(env_a, tmp_path / "a") as a,
             serving(env_b, tmp_path / "b", browser) as b,  # B's page closed before it stops
         ):
-            api_a = httpx.Client(
-                base_url=a.base_url, headers={"Authorization": f"Bearer {token}"}, timeout=20
+            api_a = server_client(
+                a.base_url, headers={"Authorization": f"Bearer {token}"}, timeout=20
             )
             # Both instances see each other's bus.
             for server in (a, b):

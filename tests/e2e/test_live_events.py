@@ -12,6 +12,7 @@ import pytest
 from tests.support.server import (
     create_token_in_process,
     running_server,
+    server_client,
     server_env,
     set_up_like_hcbench_setup,
 )
@@ -31,7 +32,7 @@ def test_session_stream_snapshot_live_and_resume(tmp_path: Path) -> None:
     token = create_token_in_process(env, username, "e2e")
     headers = {"Authorization": f"Bearer {token}"}
     with running_server(env, tmp_path) as server:
-        api = httpx.Client(base_url=server.base_url, headers=headers, timeout=10)
+        api = server_client(server.base_url, headers=headers, timeout=10)
         api.post("/api/studies/demo/participants", json={"consent_given": True})
         sid = api.post("/api/studies/demo/participants/P001/sessions").json()["id"]
         url = f"{server.base_url}/api/studies/demo/sessions/{sid}/events"

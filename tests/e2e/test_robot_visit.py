@@ -19,6 +19,7 @@ from tests.support.bus import loopback_endpoint
 from tests.support.server import (
     create_token_in_process,
     running_server,
+    server_client,
     server_env,
     set_up_like_hcbench_setup,
 )
@@ -73,8 +74,8 @@ def test_a_whole_visit_with_the_simulated_robot(tmp_path: Path) -> None:
             stderr=subprocess.STDOUT,
         )
         try:
-            api = httpx.Client(
-                base_url=server.base_url, headers={"Authorization": f"Bearer {token}"}, timeout=20
+            api = server_client(
+                server.base_url, headers={"Authorization": f"Bearer {token}"}, timeout=20
             )
             wait_until(
                 lambda: any(r["online"] for r in api.get("/api/robots").json()),

@@ -7,13 +7,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import httpx
 import pytest
 
 from tests import factories
 from tests.support.server import (
     REQUEST_TIMEOUT_S,
     running_server,
+    server_client,
     server_env,
     set_up_like_hcbench_setup,
 )
@@ -32,7 +32,7 @@ def test_flows_leave_no_secret_or_demographic_in_the_log(tmp_path: Path) -> None
     secrets: dict[str, str] = {"admin password": password, "wrong password": WRONG_PASSWORD}
     with (
         running_server(env, tmp_path) as server,
-        httpx.Client(base_url=server.base_url, timeout=REQUEST_TIMEOUT_S) as web,
+        server_client(server.base_url, timeout=REQUEST_TIMEOUT_S) as web,
     ):
         assert login_with_form(web, username, WRONG_PASSWORD).status_code == 401
         signed_in = login_with_form(web, username, password)
@@ -54,7 +54,7 @@ def test_flows_leave_no_secret_or_demographic_in_the_log(tmp_path: Path) -> None
         assert created.status_code == 201, created.text
         secrets["api token"] = token = created.json()["token"]
 
-        with httpx.Client(base_url=server.base_url, headers=factories.bearer(token)) as api:
+        with server_client(server.base_url, headers=factories.bearer(token)) as api:
             study = api.post("/api/studies", json={"slug": "logs", "template": "carton-task"})
             assert study.status_code == 201, study.text
             enrolled = api.post(
@@ -76,7 +76,7 @@ def test_flows_leave_no_secret_or_demographic_in_the_log(tmp_path: Path) -> None
             assert pairing.status_code in (200, 201), pairing.text
             secrets["pairing code"] = pairing_code = pairing.json()["code"]
 
-        with httpx.Client(base_url=server.base_url, timeout=REQUEST_TIMEOUT_S) as tablet:
+        with server_client(server.base_url, timeout=REQUEST_TIMEOUT_S) as tablet:
             tablet_page = tablet.get(f"/tablet?code={pairing_code}")
             paired = tablet.post(
                 "/api/tablet/pair",

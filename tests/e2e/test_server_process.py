@@ -10,6 +10,7 @@ import pytest
 from tests.support.server import (
     REQUEST_TIMEOUT_S,
     running_server,
+    server_client,
     server_env,
     set_up_like_hcbench_setup,
 )
@@ -23,7 +24,7 @@ def test_login_page_token_creation_and_token_use_on_a_real_server(tmp_path: Path
     username, password = set_up_like_hcbench_setup(env)
     with (
         running_server(env, tmp_path) as server,
-        httpx.Client(base_url=server.base_url, timeout=REQUEST_TIMEOUT_S) as browser,
+        server_client(server.base_url, timeout=REQUEST_TIMEOUT_S) as browser,
     ):
         assert login_with_form(browser, username, "wrong password!").status_code == 401
         response = login_with_form(browser, username, password)
@@ -38,7 +39,7 @@ def test_login_page_token_creation_and_token_use_on_a_real_server(tmp_path: Path
         assert created.status_code == 201
         token = created.text.split('data-testid="new-token">')[1].split("<")[0]
 
-        with httpx.Client(base_url=server.base_url, timeout=REQUEST_TIMEOUT_S) as script:
+        with server_client(server.base_url, timeout=REQUEST_TIMEOUT_S) as script:
             listed = script.get("/api/studies", headers={"Authorization": f"Bearer {token}"})
             assert listed.status_code == 200
             assert listed.json()[0]["slug"] == "demo"

@@ -186,6 +186,28 @@ SERVER_START_TIMEOUT_S = 120.0
 and opening Zenoh takes a few seconds alone, and far longer on a 2-core machine under load."""
 
 
+CLIENT_KEEPALIVE_EXPIRY_S = 1.0
+"""A test's client drops a pooled connection idle for this long, well inside the server's
+keep-alive (5 s): a client that reuses a connection the moment the server closes it gets
+'connection reset by peer' (seen in CI, when a browser step left the API client idle ~5 s)."""
+
+
+def server_client(
+    base_url: str,
+    *,
+    headers: Mapping[str, str] | None = None,
+    timeout: float = REQUEST_TIMEOUT_S,
+) -> httpx.Client:
+    """An httpx client for a real test server, which never reuses a connection the server
+    may be closing."""
+    return httpx.Client(
+        base_url=base_url,
+        headers=dict(headers or {}),
+        timeout=timeout,
+        limits=httpx.Limits(keepalive_expiry=CLIENT_KEEPALIVE_EXPIRY_S),
+    )
+
+
 def wait_until_healthy(server: RunningServer, timeout_s: float = SERVER_START_TIMEOUT_S) -> None:
     def healthy() -> bool:
         if server.process.poll() is not None:

@@ -450,3 +450,71 @@ def test_the_docstring_examples() -> None:
 
     result = doctest.testmod(service)
     assert result.attempted >= 2 and result.failed == 0
+
+
+def test_a_change_to_one_member_re_reads_that_member_only(
+    db: Session, three_labs: Benchmark
+) -> None:
+    """The member cells and the comparison are kept per version of each member's data: a
+    correction in lab-b re-reads lab-b alone, and the comparison after it equals one computed
+    with nothing kept; a withdrawal in lab-a does the same for lab-a."""
+    from sqlmodel import select
+
+    from app.models import Answer, Participant, Response
+    from app.models.questionnaire import CorrectionCreate
+    from app.services.participants import withdraw_participant
+    from app.services.questionnaires import correct_answer
+
+    def fresh() -> dict[str, Any]:
+        service.MEMBER_CELLS_CACHE.clear()
+        service.COMPARISON_CACHE.clear()
+        return service.benchmark_comparison(db, three_labs, measures=chosen)[0]
+
+    def reads(change: Any) -> tuple[int, dict[str, Any]]:
+        before = service.MEMBER_CELLS_CACHE.misses
+        change()
+        document = service.benchmark_comparison(db, three_labs, measures=chosen)[0]
+        return service.MEMBER_CELLS_CACHE.misses - before, document
+
+    chosen = ["warmth_norm", "R_dist"]
+    first = fresh()
+    misses, again = reads(lambda: None)
+    assert misses == 0 and again is first  # nothing changed: the kept document itself
+
+    actor = factories.make_user(db)
+    lab_b = get_study(db, "lab-b")
+    response = db.exec(select(Response).where(Response.study_id == lab_b.id)).first()
+    assert response is not None
+
+    happy = db.exec(
+        select(Answer).where(Answer.response_id == response.id, Answer.item == "happy")
+    ).one()
+
+    def correct() -> None:
+        correct_answer(
+            db,
+            study=lab_b,
+            response=response,
+            correction=CorrectionCreate(
+                item="happy", value=1 if happy.value != 1 else 9, reason="typo"
+            ),
+            actor=actor,
+        )
+        db.commit()
+
+    misses, corrected = reads(correct)
+    assert misses == 1
+    assert corrected != first  # warmth of that participant changed
+    assert corrected == fresh()
+
+    lab_a = get_study(db, "lab-a")
+    participant = db.exec(select(Participant).where(Participant.study_id == lab_a.id)).first()
+    assert participant is not None
+
+    def withdraw() -> None:
+        withdraw_participant(db, study=lab_a, participant=participant, reason="t", actor=actor)
+        db.commit()
+
+    misses, withdrawn = reads(withdraw)
+    assert misses == 1 and withdrawn["members"][0]["participants"] == 3
+    assert withdrawn == fresh()

@@ -76,6 +76,7 @@ def test_demo_is_marked_synthetic_everywhere(db: Session, demo: Study) -> None:
 
 def test_demo_is_loaded_once(db: Session, demo: Study) -> None:
     assert load_demo_study(db) is None
+    assert load_demo_study(db, with_benchmark=True) is None
     count = len(db.exec(select(Participant).where(Participant.study_id == demo.id)).all())
     assert count == 20
 
@@ -112,7 +113,7 @@ def test_demo_ships_a_benchmark_with_replication_and_predictions(db: Session) ->
         SIMULATION_SLUG,
     )
 
-    demo = load_demo_study(db)
+    demo = load_demo_study(db, with_benchmark=True)
     assert demo is not None
     benchmark = benchmarks.get_benchmark(db, BENCHMARK_SLUG)
     public = benchmarks.benchmark_public(db, benchmark)

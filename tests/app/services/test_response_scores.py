@@ -220,10 +220,16 @@ class StudyUnderChange:
         return change()
 
 
-def assert_stored_equal_recomputed(db: Session, changing: StudyUnderChange, where: str) -> None:
+def assert_stored_equal_recomputed(
+    db: Session,
+    changing: StudyUnderChange,
+    where: str,
+    filters_to_check: tuple[dict[str, Any], ...] = FILTERS,
+) -> None:
     """The responses from stored scores == scored from every answer now; the descriptive
     statistics from them (and the cached trial side) == those of the frames recomputed from
-    the raw rows (every answer scored, every summary's lists decoded), under each filter."""
+    the raw rows (every answer scored, every summary's lists decoded), under each of
+    ``filters_to_check``."""
     study = changing.study
     stored = load_study_frames(db, study, with_answers=False, robot_lists=False, stored_scores=True)
     full = load_study_frames(db, study, robot_lists=True)
@@ -240,7 +246,7 @@ def assert_stored_equal_recomputed(db: Session, changing: StudyUnderChange, wher
         stored_scores=True,
         trial_side=cached_trial_side(db, study),
     )
-    for filters in FILTERS:
+    for filters in filters_to_check:
         descriptive = descriptive_statistics_of_frames(filter_frames(cached, **filters)[0])
         recomputed = descriptive_statistics_of_frames(filter_frames(full, **filters)[0])
         assert_same(descriptive, recomputed, f"{filters} after {where}")
@@ -250,7 +256,8 @@ def assert_descriptives_are_those_of_the_statistics(
     db: Session, changing: StudyUnderChange, where: str
 ) -> None:
     """The descriptive part equals the same keys of the whole statistics document recomputed
-    from the raw rows, and the document from stored numbers equals that one."""
+    from the raw rows, and the document from stored numbers equals that one (each whole
+    document costs seconds: computed once per sequence)."""
     cached = load_study_frames(
         db,
         changing.study,
@@ -259,13 +266,11 @@ def assert_descriptives_are_those_of_the_statistics(
         stored_scores=True,
         trial_side=cached_trial_side(db, changing.study),
     )
-    for filters in ({}, {"include_aborted": True}):
-        descriptive = descriptive_statistics_of_frames(filter_frames(cached, **filters)[0])
-        recomputed, _ = filtered_statistics(db, changing.study, from_raw_rows=True, **filters)
-        for key in DESCRIPTIVE_KEYS:
-            assert_same(descriptive[key], recomputed[key], f"{key} {filters} after {where}")
-    from_stored, _ = filtered_statistics(db, changing.study)
+    descriptive = descriptive_statistics_of_frames(filter_frames(cached)[0])
     recomputed, _ = filtered_statistics(db, changing.study, from_raw_rows=True)
+    for key in DESCRIPTIVE_KEYS:
+        assert_same(descriptive[key], recomputed[key], f"{key} after {where}")
+    from_stored, _ = filtered_statistics(db, changing.study)
     assert_same(from_stored, recomputed, f"statistics after {where}")
 
 
@@ -276,9 +281,13 @@ def test_stored_scores_and_descriptives_equal_a_full_recomputation(db: Session, 
     changing = StudyUnderChange(db, rng)
     history = ["writing the study in bulk"]
     assert_stored_equal_recomputed(db, changing, history[0])
-    for _ in range(OPERATIONS_PER_SEQUENCE):
+    for step in range(OPERATIONS_PER_SEQUENCE):
         history.append(changing.random_change())
-        assert_stored_equal_recomputed(db, changing, "; ".join(history))
+        # The frames after every change, under one filter in turn (each filter is checked
+        # after a third of the changes), and under every filter after the last.
+        one_filter = (FILTERS[step % len(FILTERS)],)
+        assert_stored_equal_recomputed(db, changing, "; ".join(history), one_filter)
+    assert_stored_equal_recomputed(db, changing, "; ".join(history))
     # The stored path was taken for most responses, not the fallback for every one.
     ids = [r.id for r in changing.responses()]
     stored = db.exec(select(ResponseScore).where(col(ResponseScore.response_id).in_(ids))).all()
