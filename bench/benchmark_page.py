@@ -2,14 +2,15 @@
 
 Issue 18's target: the benchmark page's first view after a change <= 2 s at that size. The page
 draws everything from ``GET /api/benchmarks/{slug}/comparison`` (the replication report and the
-predictions are separate, smaller requests); nothing is cached, so the first view after a
-change costs what one comparison costs: :func:`app.services.benchmarks.benchmark_comparison`,
-which reads every member's cells from the database (the study statistics' loader and filters)
-and fits the pooled models and meta-analyses.
+predictions are separate, smaller requests): :func:`app.services.benchmarks.benchmark_comparison`,
+which keeps each member's cells per version of that member's data and the whole document per
+versions of all of them. After a change to one member the view reads that member again and
+fits the pooled models and meta-analyses again.
 
 A SQLite file migrated to head holds 50 carton-task studies of 20 synthetic participants each
-(:func:`analysis.synthetic.synthetic_study`, seeds 1-50) in one benchmark. Measured: the
-comparison (every request computes it afresh, so each is a first view after a change), and,
+(:func:`analysis.synthetic.synthetic_study`, seeds 1-50) in one benchmark. Measured: the cold
+view (nothing kept: every member read), then per run an answer corrected in one member and
+the view after it (the first view after a change), the same view again (nothing changed) and,
 as the baseline in the same run, the analysis alone on the cells it read
 (:func:`app.services.benchmarks.comparison_of_cells`): the ratio is what reading the
 database adds. Wall and CPU seconds of this process, median of the runs.
@@ -34,6 +35,27 @@ def _timed(call: Any) -> tuple[Any, float, float]:
     return result, time.perf_counter() - wall, time.process_time() - cpu
 
 
+def _correct_one_answer(db: Session, study: Any, actor: Any, index: int) -> None:
+    """Correct the first item of one of ``study``'s responses to another value."""
+    from sqlmodel import select
+
+    from app.models import Answer, Response
+    from app.models.questionnaire import CorrectionCreate
+    from app.services.questionnaires import correct_answer
+
+    responses = db.exec(select(Response).where(Response.study_id == study.id)).all()
+    response = responses[index % len(responses)]
+    answer = db.exec(
+        select(Answer).where(Answer.response_id == response.id).order_by(Answer.id)
+    ).first()
+    assert answer is not None
+    correction = CorrectionCreate(
+        item=answer.item, value=1 if answer.value != 1 else 9, reason="bench: a change"
+    )
+    correct_answer(db, study=study, response=response, correction=correction, actor=actor)
+    db.commit()
+
+
 def run(quick: bool) -> dict[str, Any]:
     from analysis.synthetic import synthetic_study
     from app.db import make_engine, upgrade_database
@@ -41,7 +63,10 @@ def run(quick: bool) -> dict[str, Any]:
     from app.models.study import StudyCreate
     from app.services import benchmarks
     from app.services.frame_writer import write_synthetic_study
-    from app.services.studies import DEFAULT_TEMPLATE, create_study
+    from app.services.studies import DEFAULT_TEMPLATE, create_study, get_study
+    from app.models import Role
+    from app.models.user import UserCreate
+    from app.services.users import create_user
 
     n_studies, n_participants, repeats = (2, 4, 1) if quick else (50, 20, 3)
     with tempfile.TemporaryDirectory(prefix="hcbench-bench-benchmark-") as folder:
@@ -75,12 +100,29 @@ def run(quick: bool) -> dict[str, Any]:
                         actor=None,
                     )
                 setup_s = time.perf_counter() - started
-                first, baseline = [], []
-                for _ in range(repeats):
+                actor = create_user(
+                    db,
+                    user_create=UserCreate(
+                        username="bench", role=Role.experimenter, password="bench password 1"
+                    ),
+                )
+                members = [get_study(db, f"lab-{i:02d}") for i in range(n_studies)]
+                benchmarks.MEMBER_CELLS_CACHE.clear()
+                benchmarks.COMPARISON_CACHE.clear()
+                (document, cells), cold_wall, cold_cpu = _timed(
+                    lambda: benchmarks.benchmark_comparison(db, benchmark)
+                )
+                first, repeat, baseline = [], [], []
+                for index in range(repeats):
+                    # A change to one member (an answer corrected, as the live page sees one),
+                    # then the view: that member is read again, the models fitted again.
+                    _correct_one_answer(db, members[index % n_studies], actor, index)
                     (document, cells), wall, cpu = _timed(
                         lambda: benchmarks.benchmark_comparison(db, benchmark)
                     )
                     first.append((wall, cpu))
+                    _, wall, cpu = _timed(lambda: benchmarks.benchmark_comparison(db, benchmark))
+                    repeat.append((wall, cpu))
                     _, wall, cpu = _timed(
                         lambda c=cells, m=document["measures"]: benchmarks.comparison_of_cells(
                             c, conditions=benchmark.conditions, measures=m
@@ -95,6 +137,10 @@ def run(quick: bool) -> dict[str, Any]:
         "cells": int(len(cells)),
         "measures": len(document["measures"]),
         "setup_s": round(setup_s, 1),
+        "cold_wall_s": cold_wall,
+        "cold_cpu_s": cold_cpu,
+        "repeat_wall_s": statistics.median(w for w, _ in repeat),
+        "repeat_cpu_s": statistics.median(c for _, c in repeat),
         "first_view_wall_s": statistics.median(w for w, _ in first),
         "first_view_cpu_s": statistics.median(c for _, c in first),
         "analysis_wall_s": statistics.median(w for w, _ in baseline),
@@ -114,6 +160,10 @@ def report(result: dict[str, Any]) -> list[str]:
         "|---|---:|---:|",
         f"| first view after a change (GET .../comparison) | {result['first_view_wall_s']:.2f}"
         f" | {result['first_view_cpu_s']:.2f} |",
+        f"| cold: nothing kept (every member read) | {result['cold_wall_s']:.2f}"
+        f" | {result['cold_cpu_s']:.2f} |",
+        f"| the same view again, nothing changed | {result['repeat_wall_s']:.3f}"
+        f" | {result['repeat_cpu_s']:.3f} |",
         f"| baseline: the analysis alone on the same cells | {result['analysis_wall_s']:.2f}"
         f" | {result['analysis_cpu_s']:.2f} |",
         f"ratio first view / analysis alone: {ratio:.2f}x;"

@@ -440,6 +440,91 @@
     }
   }
 
+  // --- dependence models: skill, the metrics that matter, calibration ------------------------
+
+  const SCHEME_NAMES = { leave_one_study_out: "leave-one-study-out", leave_one_participant_out: "leave-one-participant-out" };
+  const artefacts = new Map(); // model id -> its artefact (a fitted model never changes)
+
+  async function loadModels() {
+    let rows;
+    try {
+      rows = await api("GET", `${base}/dependence-models`);
+    } catch (error) {
+      if (error.status === 404) return [];
+      throw error;
+    }
+    // Newest first: the first row of each measure and name is its newest version.
+    const newest = new Map();
+    for (const row of rows) if (!newest.has(`${row.measure}/${row.name}`)) newest.set(`${row.measure}/${row.name}`, row);
+    const chosen = [...newest.values()];
+    await Promise.all(chosen.filter((m) => !artefacts.has(m.id)).map(async (m) => {
+      artefacts.set(m.id, await api("GET", `/api/dependence-models/${m.id}`));
+    }));
+    return chosen.map((m) => ({ row: m, artefact: artefacts.get(m.id) }));
+  }
+
+  // The scheme a model's label quotes: leave-one-study-out when it was run.
+  const mainScheme = (artefact) => ("leave_one_study_out" in artefact.skill.mixed ? "leave_one_study_out" : "leave_one_participant_out");
+
+  function skillText(skill) {
+    return Object.entries(skill).map(([scheme, s]) => `${SCHEME_NAMES[scheme] || scheme}: R² ${fmt(s.r2, 2)}, RMSE ${fmt(s.rmse)}`).join(" · ");
+  }
+
+  function renderModels(models) {
+    const node = document.getElementById("models");
+    const chart = document.getElementById("calibration-chart");
+    const caption = document.getElementById("calibration-caption");
+    if (!models.length) {
+      node.replaceChildren(el("p", { class: "empty", "data-testid": "no-models" },
+        "No dependence model fitted for this benchmark yet (POST " + `${base}/dependence-models` + ")."));
+      if (window.Plotly) Plotly.purge(chart);
+      chart.hidden = true;
+      caption.textContent = "";
+      return;
+    }
+    const rows = models.map(({ row, artefact }) => {
+      const matters = artefact.coefficients.filter((c) => c.matters).sort((a, b) => a.rank - b.rank);
+      return el("tr", { "data-model": row.measure },
+        el("td", {}, measureName(row.measure)),
+        el("td", {}, el("a", { href: `/api/dependence-models/${row.id}` }, `${row.name} v${row.version}`),
+          el("span", { class: "detail muted small" }, ` ${artefact.training.rows} blocks of ${artefact.training.participants} participants in ${artefact.training.studies.join(", ")}`)),
+        el("td", { class: "small" }, skillText(artefact.skill.mixed)),
+        el("td", { class: "small" }, skillText(artefact.skill.ridge)),
+        el("td", { class: "small" }, matters.length
+          ? matters.map((c) => `${c.metric} ${fmt(c.estimate)} ${ci(c.ci_low, c.ci_high)}`).join("; ")
+          : "none (every CI includes 0)"));
+    });
+    node.replaceChildren(table(["Factor", "Model", "Mixed model skill (out of sample)", "Ridge skill", "Metrics that matter (per sd, 95% CI)"], rows,
+      { "data-testid": "models-table" }));
+    // One calibration plot: per factor the mixed model's binned out-of-sample predictions.
+    let low = Infinity, high = -Infinity;
+    const traces = models.map(({ row, artefact }) => {
+      const scheme = mainScheme(artefact);
+      const bins = artefact.skill.mixed[scheme].calibration_bins;
+      for (const b of bins) { low = Math.min(low, b.predicted, b.observed); high = Math.max(high, b.predicted, b.observed); }
+      return {
+        type: "scatter", mode: "lines+markers", name: measureName(row.measure),
+        x: bins.map((b) => b.predicted), y: bins.map((b) => b.observed),
+        text: bins.map((b) => `${measureName(row.measure)}: predicted ${fmt(b.predicted)}, measured ${fmt(b.observed)} (${b.n} blocks, ${SCHEME_NAMES[scheme]})`),
+        hoverinfo: "text",
+      };
+    });
+    const pad = 0.05 * (high - low || 1);
+    const layout = {
+      autosize: true, height: 340, margin: { l: 60, r: 16, t: 8, b: 48 }, legend: { orientation: "h", y: -0.25 },
+      xaxis: { title: { text: "predicted (out of sample)", standoff: 4 }, range: [low - pad, high + pad] },
+      yaxis: { title: { text: "measured", standoff: 4 }, range: [low - pad, high + pad] },
+      shapes: [{ type: "line", x0: low - pad, y0: low - pad, x1: high + pad, y1: high + pad, line: { color: "#9aa4ae", dash: "dot", width: 1 } }],
+    };
+    chart.hidden = false;
+    chart.style.height = `${layout.height}px`;
+    caption.textContent = `Calibration of the mixed models (${[...new Set(models.map((m) => SCHEME_NAMES[mainScheme(m.artefact)]))].join(", ")}): ` +
+      models.map(({ row, artefact }) => { const s = artefact.skill.mixed[mainScheme(artefact)]; return `${measureName(row.measure)} slope ${fmt(s.calibration_slope, 2)}`; }).join(" · ");
+    const figure = chart.closest("figure");
+    delete figure.dataset.drawn;
+    Plotly.react(chart, traces, layout, PLOT_CONFIG).then(() => { figure.dataset.drawn = "true"; });
+  }
+
   // --- loading -------------------------------------------------------------------------------
 
   function renderNotes(document_) {
@@ -481,10 +566,11 @@
     try {
       const ticked = new FormData(form).getAll("studies");
       if (benchmark.members.length && !ticked.length) throw new Error("Tick at least one member study to compare.");
-      const [document_, report, predictions] = await Promise.all([
+      const [document_, report, predictions, models] = await Promise.all([
         api("GET", withQuery(`${base}/comparison`, params)),
         api("GET", `${base}/replication${scenario ? `?scenario=${encodeURIComponent(scenario)}` : ""}`),
         loadPredictions(),
+        loadModels(),
       ]);
       comparison = document_;
       document.getElementById("synthetic-banner").hidden = !document_.synthetic;
@@ -494,6 +580,7 @@
       renderForests();
       renderReplication(report);
       renderPredictions(predictions);
+      renderModels(models);
       root.dataset.updates = String(Number(root.dataset.updates) + 1);
     } catch (error) {
       showError(error);

@@ -13,6 +13,8 @@ def test_the_benchmark_page_bench_measures_the_view_and_its_baseline() -> None:
     assert result["cells"] == 2 * 4 * 5
     assert result["measures"] == 9  # three RoSAS factors and six robot metrics
     assert result["first_view_cpu_s"] > 0 and result["analysis_cpu_s"] > 0
+    assert result["cold_cpu_s"] > 0 and result["repeat_cpu_s"] >= 0
     lines = benchmark_page.report(result)
     assert any(line.startswith("ratio first view / analysis alone:") for line in lines)
     assert any("first view after a change" in line for line in lines)
+    assert any(line.startswith("| cold: nothing kept") for line in lines)

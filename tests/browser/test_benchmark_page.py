@@ -163,6 +163,7 @@ def test_an_experimenter_builds_a_benchmark_and_reads_it_live(
     else:
         expect(page.get_by_test_id("no-predictions")).to_be_visible()
     assert page.get_by_test_id("leaderboard").locator("text=predicted").count() == 0
+    expect(page.get_by_test_id("no-models")).to_be_visible()  # none fitted for this one
 
     # Filters: the downloads follow them; one study alone is not pooled, and the page says so.
     before = _updates(page)
@@ -240,5 +241,49 @@ def test_a_viewer_reads_a_benchmark_but_is_offered_no_change(
         }"""
     )
     assert statuses == [403, 403]
+    assert page.errors == []
+    context.close()
+
+
+def test_the_demo_benchmark_shows_its_dependence_models_and_their_calibration(
+    browser, server: LiveServer, api: Any, artifacts_dir
+) -> None:  # type: ignore[no-untyped-def]
+    """`hcbench setup`'s benchmark has a model per RoSAS factor: each is listed with the
+    skill and the metrics that matter of its artefact, and one calibration plot draws each
+    model's binned out-of-sample predictions beside the identity line."""
+    from app.services.demo import BENCHMARK_SLUG
+
+    create_users(api, {"models-viewer": "viewer"}, PASSWORD)
+    models = api.get(f"/api/benchmarks/{BENCHMARK_SLUG}/dependence-models").json()
+    newest = {}
+    for row in models:  # newest first
+        newest.setdefault((row["measure"], row["name"]), row)
+    assert len(newest) == 3, models  # warmth, competence, discomfort
+    context, page = new_page(browser)
+    sign_in_as(page, server, "models-viewer", PASSWORD)
+    page.goto(f"{server.url}/benchmarks/{BENCHMARK_SLUG}")
+    _wait_loaded(page, 0)
+    rows = page.get_by_test_id("models-table").locator("tbody tr")
+    expect(rows).to_have_count(len(newest))
+    for (measure, _name), row in newest.items():
+        artefact = api.get(f"/api/dependence-models/{row['id']}").json()
+        line = page.locator(f"tr[data-model='{measure}']")
+        expect(line).to_contain_text(f"{row['name']} v{row['version']}")
+        skill = artefact["skill"]["mixed"]["leave_one_study_out"]
+        expect(line).to_contain_text(f"leave-one-study-out: R² {skill['r2']:.2f}")
+        for coefficient in artefact["coefficients"]:
+            if coefficient["matters"]:
+                expect(line).to_contain_text(
+                    f"{coefficient['metric']} {coefficient['estimate']:.3f}"
+                )
+        expect(page.get_by_test_id("calibration").locator("figcaption")).to_contain_text(
+            f"slope {skill['calibration_slope']:.2f}"
+        )
+    figure = page.get_by_test_id("calibration")
+    expect(figure).to_have_attribute("data-drawn", "true")
+    assert figure.locator(".scatterlayer .trace").count() == len(newest)
+    page.get_by_test_id("models-section").screenshot(
+        path=str(artifacts_dir / "benchmark-models.png")
+    )
     assert page.errors == []
     context.close()
