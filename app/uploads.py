@@ -6,6 +6,7 @@ import tempfile
 import threading
 from typing import IO
 
+from starlette.datastructures import UploadFile
 from starlette.requests import Request
 
 from app.errors import InvalidInput
@@ -62,3 +63,33 @@ async def spooled_body(request: Request, *, when_empty: str) -> IO[bytes]:
         raise InvalidInput(when_empty)
     spool.seek(0)
     return spool
+
+
+async def uploaded_bundle(request: Request) -> IO[bytes]:
+    """The zip from a multipart form (field ``bundle``) or the raw request body, on disk.
+
+    Called once the user is known (the dependencies ran) and holds an upload place. The body
+    streams into a temporary file (the system's, ``TMPDIR``), never more than
+    ``UPLOAD_SPOOL_BYTES`` of it in memory; BodySizeLimitMiddleware stops it at
+    HCBENCH_MAX_BUNDLE_BYTES with 413.
+    """
+    content_type = request.headers.get("content-type", "")
+    if content_type.startswith("multipart/form-data"):
+        # Starlette spools each file part to disk past 1 MiB; other fields stay small.
+        form = await request.form(max_files=1, max_fields=10)
+        upload = form.get("bundle")
+        if not isinstance(upload, UploadFile):
+            await form.close()
+            raise InvalidInput(
+                "Send the bundle as the form field 'bundle' (curl -F bundle=@demo-bundle.zip), "
+                "or as the raw body with Content-Type: application/zip."
+            )
+        return upload.file
+    body = await spooled_body(
+        request,
+        when_empty=(
+            "The request has no body: send the bundle.zip (curl --data-binary @demo-bundle.zip "
+            "-H 'Content-Type: application/zip')."
+        ),
+    )
+    return body

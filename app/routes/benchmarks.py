@@ -19,12 +19,12 @@ from app.deps import (
 from app.errors import ERROR_RESPONSES, ErrorResponse
 from app.models.benchmark import BenchmarkCreate, BenchmarkPublic, BenchmarkStudyAdd
 from app.models.types import Slug
-from app.routes.exports import _uploaded_bundle
 from app.services import (
     benchmark_bundles as benchmark_bundle_service,
     benchmarks as benchmark_service,
     bundles as bundle_service,
 )
+from app.uploads import uploaded_bundle
 
 router = APIRouter(prefix="/api/benchmarks", tags=["benchmarks"], responses=ERROR_RESPONSES)
 
@@ -186,7 +186,7 @@ async def import_benchmark_bundle(
     ] = "",
     slug: Annotated[Slug | None, Query(description="default: the bundle's benchmark slug")] = None,
 ) -> BenchmarkPublic:
-    upload = await _uploaded_bundle(request)
+    upload = await uploaded_bundle(request)
     try:
         benchmark = await run_in_threadpool(
             benchmark_bundle_service.import_benchmark_bundle,

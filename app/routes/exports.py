@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from typing import IO, Annotated, Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
-from starlette.datastructures import UploadFile
 
 from app.deps import (
     EngineDep,
@@ -17,7 +16,7 @@ from app.deps import (
     UploadSlotDep,
     ViewerUser,
 )
-from app.errors import ERROR_RESPONSES, ErrorResponse, InvalidInput
+from app.errors import ERROR_RESPONSES, ErrorResponse
 from app.models.study import StudyPublic
 from app.services import (
     bundles as bundle_service,
@@ -25,7 +24,7 @@ from app.services import (
     studies as study_service,
 )
 from app.services.frame_loader import protocol_sha256
-from app.uploads import spooled_body
+from app.uploads import uploaded_bundle
 
 router = APIRouter(prefix="/api/studies", tags=["exports"], responses=ERROR_RESPONSES)
 
@@ -74,7 +73,7 @@ async def import_bundle(
     ] = "protocol",
     slug: Annotated[str | None, Query(description="default: the bundle's slug")] = None,
 ) -> StudyPublic:
-    upload = await _uploaded_bundle(request)
+    upload = await uploaded_bundle(request)
     try:
         study = await run_in_threadpool(
             bundle_service.import_bundle, db, upload, mode=mode, slug=slug, actor=user
@@ -82,36 +81,6 @@ async def import_bundle(
     finally:
         upload.close()
     return study_service.study_public(db, study)
-
-
-async def _uploaded_bundle(request: Request) -> IO[bytes]:
-    """The zip from a multipart form (field ``bundle``) or the raw request body, on disk.
-
-    Called once the user is known (the dependencies ran) and holds an upload place. The body
-    streams into a temporary file (the system's, ``TMPDIR``), never more than
-    ``UPLOAD_SPOOL_BYTES`` of it in memory; BodySizeLimitMiddleware stops it at
-    HCBENCH_MAX_BUNDLE_BYTES with 413.
-    """
-    content_type = request.headers.get("content-type", "")
-    if content_type.startswith("multipart/form-data"):
-        # Starlette spools each file part to disk past 1 MiB; other fields stay small.
-        form = await request.form(max_files=1, max_fields=10)
-        upload = form.get("bundle")
-        if not isinstance(upload, UploadFile):
-            await form.close()
-            raise InvalidInput(
-                "Send the bundle as the form field 'bundle' (curl -F bundle=@demo-bundle.zip), "
-                "or as the raw body with Content-Type: application/zip."
-            )
-        return upload.file
-    body = await spooled_body(
-        request,
-        when_empty=(
-            "The request has no body: send the bundle.zip (curl --data-binary @demo-bundle.zip "
-            "-H 'Content-Type: application/zip')."
-        ),
-    )
-    return body
 
 
 @router.get(

@@ -212,7 +212,7 @@ def import_benchmark_bundle(
     Conflict
         A study or the benchmark slug exists (import with ``prefix`` / ``slug``).
     """
-    bundle = bundle_service._Bundle(data, schema=BENCHMARK_BUNDLE_SCHEMA)
+    bundle = bundle_service.CheckedBundle(data, schema=BENCHMARK_BUNDLE_SCHEMA)
     document = _checked_document(bundle)
     target = slug or str(document.get("slug") or "")
     members = document["members"]
@@ -244,7 +244,7 @@ def import_benchmark_bundle(
         for member in members:
             name = f"{STUDIES_DIR}/{member['study']}.zip"
             file = nested[member["study"]] = _nested(bundle, name)
-            inner = bundle_service._Bundle(file)
+            inner = bundle_service.CheckedBundle(file)
             recorded = inner.manifest.get("protocol_sha256")
             if recorded != member.get("protocol_sha256"):
                 raise InvalidInput(

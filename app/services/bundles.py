@@ -49,6 +49,7 @@ from app.services.studies import create_study_with_protocol
 
 __all__ = [
     "BUNDLE_SCHEMA",
+    "CheckedBundle",
     "MAX_COMPRESSION_RATIO",
     "MAX_JSON_MEMBER_BYTES",
     "MAX_MEMBERS",
@@ -236,7 +237,7 @@ def _check_sizes(infos: list[zipfile.ZipInfo]) -> None:
         )
 
 
-class _Bundle:
+class CheckedBundle:
     """The checked members of an uploaded zip: names are safe, sizes bounded, hashes right.
 
     Sizes are checked twice: the declared ones (and their compression ratio) before any
@@ -409,7 +410,7 @@ def import_bundle(
     Conflict
         A study with the slug exists.
     """
-    bundle = _Bundle(data)
+    bundle = CheckedBundle(data)
     document = bundle.json("protocol.json")
     protocol = validate_protocol(document.get("protocol") if isinstance(document, dict) else None)
     recorded = document.get("sha256")
