@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -71,6 +72,55 @@ def database_url(
     # in-process caches are keyed by) repeat the last test's: forget what was cached.
     clear_in_process_caches()
     return postgres_database
+
+
+def _load_demo_study(url: str) -> None:
+    from app.services.demo import load_demo_study
+
+    engine = make_engine(url)
+    try:
+        with Session(engine) as session:
+            assert load_demo_study(session) is not None
+            session.commit()
+    finally:
+        engine.dispose()  # a PostgreSQL template may have nobody connected
+
+
+@pytest.fixture(scope="session")
+def demo_sqlite_template(sqlite_template: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("demo") / "demo.sqlite3"
+    shutil.copyfile(sqlite_template, path)
+    _load_demo_study(f"sqlite:///{path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def demo_postgres_template() -> Iterator[str]:
+    server = postgres_server_url()
+    assert server is not None
+    with private_postgres_database(server, "demo") as url:
+        upgrade_database(url)
+        _load_demo_study(url)
+        yield url
+
+
+@pytest.fixture(params=backends())
+def demo_database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    """A migrated database holding the demo study of ``load_demo_study`` (20 synthetic
+    participants, no benchmark), on each backend: a copy per test of one loaded per test
+    process (loading it costs seconds; a copy, a file copy or a PostgreSQL template, ms).
+
+    A module whose tests all read the demo study overrides ``database_url`` with it.
+    """
+    if request.param == "sqlite":
+        template = request.getfixturevalue("demo_sqlite_template")
+        yield fresh_sqlite_copy(template, tmp_path)
+        return
+    template_url = request.getfixturevalue("demo_postgres_template")
+    server = postgres_server_url()
+    assert server is not None
+    with private_postgres_database(server, "democopy", copy_of=template_url) as url:
+        yield url
 
 
 @pytest.fixture

@@ -30,13 +30,20 @@ def sqlite_url(path: Path) -> str:
 
 
 @contextmanager
-def private_postgres_database(server_url: str, label: str = "t") -> Iterator[str]:
-    """Create a database with a random name on the server, yield its URL, drop it afterwards."""
+def private_postgres_database(
+    server_url: str, label: str = "t", *, copy_of: str | None = None
+) -> Iterator[str]:
+    """Create a database with a random name on the server, yield its URL, drop it afterwards.
+
+    ``copy_of`` (another database's URL, nobody connected to it) makes it a copy of that one:
+    PostgreSQL copies a database of a few MB in well under 0.1 s.
+    """
     name = f"hcbench_{label}_{uuid.uuid4().hex[:12]}"
     admin = sa.create_engine(server_url, isolation_level="AUTOCOMMIT")
     try:
         with admin.connect() as connection:
-            connection.execute(sa.text(f'CREATE DATABASE "{name}"'))
+            template = f' TEMPLATE "{sa.make_url(copy_of).database}"' if copy_of else ""
+            connection.execute(sa.text(f'CREATE DATABASE "{name}"{template}'))
         url = sa.make_url(server_url).set(database=name).render_as_string(hide_password=False)
         try:
             yield url

@@ -19,7 +19,8 @@ from app.db import upgrade_database
 from app.main import create_app
 from app.models import Study
 from app.services import bundles as bundle_service, exports as export_service
-from app.services.demo import load_demo_study
+from app.services.demo import DEMO_SLUG
+from app.services.studies import get_study
 from tests import factories
 from tests.conftest import TEST_SECRET
 from tests.support.databases import (
@@ -30,10 +31,14 @@ from tests.support.databases import (
 
 
 @pytest.fixture
+def database_url(demo_database_url: str) -> str:
+    """Every test here reads the demo study: a copy of one loaded once per test process."""
+    return demo_database_url
+
+
+@pytest.fixture
 def demo(db: Session) -> Study:
-    study = load_demo_study(db)
-    assert study is not None
-    return study
+    return get_study(db, DEMO_SLUG)  # 20 synthetic participants written through the models
 
 
 @pytest.fixture

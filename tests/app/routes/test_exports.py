@@ -13,16 +13,21 @@ from sqlmodel import Session
 from analysis.synthetic import PAPER_TABLE_II
 from app.models import AnswerCorrection, Study
 from app.services import exports as export_service
-from app.services.demo import load_demo_study
+from app.services.demo import DEMO_SLUG
 from app.services.frame_loader import study_instrument_set
+from app.services.studies import get_study
 from tests import factories
 
 
 @pytest.fixture
+def database_url(demo_database_url: str) -> str:
+    """Every test here reads the demo study: a copy of one loaded once per test process."""
+    return demo_database_url
+
+
+@pytest.fixture
 def demo(db: Session) -> Study:
-    study = load_demo_study(db)
-    assert study is not None
-    return study
+    return get_study(db, DEMO_SLUG)  # 20 synthetic participants written through the models
 
 
 def read(response, fmt: str) -> pd.DataFrame:  # type: ignore[no-untyped-def]

@@ -8,15 +8,23 @@ from fastapi.testclient import TestClient
 from sqlmodel import Session
 
 from analysis.html_report import html_tables
-from app.services.demo import load_demo_study
+from app.models import Study
+from app.services.demo import DEMO_SLUG
+from app.services.studies import get_study
 from tests import factories
 from tests.support.waiting import wait_until
 from tests.support.web import login_with_form
 
 
 @pytest.fixture
-def demo(db: Session):  # type: ignore[no-untyped-def]
-    return load_demo_study(db)  # 20 synthetic participants written through the models
+def database_url(demo_database_url: str) -> str:
+    """Every test here reads the demo study: a copy of one loaded once per test process."""
+    return demo_database_url
+
+
+@pytest.fixture
+def demo(db: Session) -> Study:
+    return get_study(db, DEMO_SLUG)  # 20 synthetic participants written through the models
 
 
 def test_view_has_every_table_and_figure_of_the_statistics(

@@ -28,9 +28,10 @@ from app.models import (
     StudySession,
 )
 from app.services import bundles as bundle_service, exports as export_service
-from app.services.demo import load_demo_study
+from app.services.demo import DEMO_SLUG
 from app.services.frame_loader import load_study_frames
 from app.services.statistics import filter_frames
+from app.services.studies import get_study
 
 #: The one timestamp text of CSV and JSON: ISO 8601, microseconds always, offset +00:00.
 ISO_US = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{6}\+00:00$")
@@ -55,12 +56,17 @@ PANDAS_DTYPES = {
 
 
 @pytest.fixture
+def database_url(demo_database_url: str) -> str:
+    """Every test here reads the demo study: a copy of one loaded once per test process."""
+    return demo_database_url
+
+
+@pytest.fixture
 def demo(db: Session) -> Study:
     """The demo study, with robot timestamps on whole seconds and with fractions (the issue's
     ``...:46+00:00`` beside ``...:26.840000+00:00``), an aborted visit and a withdrawn
     participant (whose rows the default filters drop), and one disagreement of each shape."""
-    study = load_demo_study(db)
-    assert study is not None
+    study = get_study(db, DEMO_SLUG)
     summaries = db.exec(
         select(RobotSummary).where(RobotSummary.study_id == study.id).order_by(RobotSummary.id)
     ).all()

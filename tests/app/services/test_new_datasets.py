@@ -31,9 +31,10 @@ from app.models import (
     TrialStatus,
 )
 from app.services import bundles as bundle_service, exports as export_service
-from app.services.demo import load_demo_study
+from app.services.demo import DEMO_SLUG
 from app.services.export_datasets import REVIEW_COLUMNS, wide_measures
 from app.services.statistics import study_statistics_for
+from app.services.studies import get_study
 from tests import factories
 
 FACTORS = ["warmth", "competence", "discomfort"]
@@ -44,10 +45,14 @@ OLD_BUNDLE = Path(__file__).resolve().parents[2] / "fixtures" / "bundle-before-i
 
 
 @pytest.fixture
+def database_url(demo_database_url: str) -> str:
+    """Every test here reads the demo study: a copy of one loaded once per test process."""
+    return demo_database_url
+
+
+@pytest.fixture
 def demo(db: Session) -> Study:
-    study = load_demo_study(db)
-    assert study is not None
-    return study
+    return get_study(db, DEMO_SLUG)  # 20 synthetic participants written through the models
 
 
 def read(engine: sa.Engine, study: Study, dataset: str, fmt: str = "csv") -> pd.DataFrame:
@@ -206,7 +211,9 @@ def test_trajectories_round_trip_the_stored_samples(db: Session, engine: sa.Engi
     factories.attach_summary(db, other)  # no trajectory: no rows
     factories.store_summary(db, robot_id="robot-9", **_straight_run(5.0))  # of no study
     ids = db.exec(
-        select(RobotSummary.id, RobotSummary.trial_id).order_by(RobotSummary.id)  # type: ignore[arg-type]
+        select(RobotSummary.id, RobotSummary.trial_id)  # type: ignore[arg-type]
+        .where(col(RobotSummary.trial_id).in_([trial_id for trial_id, _ in runs]))
+        .order_by(RobotSummary.id)
     ).all()
 
     expected = []

@@ -20,19 +20,24 @@ from analysis import frames as tidy
 from app.errors import InvalidInput, NotFound
 from app.models import AuditEvent, QualityFlagReview, Response, Role, Study, User
 from app.services import quality_reviews
-from app.services.demo import load_demo_study
+from app.services.demo import DEMO_SLUG
 from app.services.exports import iter_dataset_frames
 from app.services.frame_loader import load_study_frames
 from app.services.statistics import statistics_of_frames, study_statistics_for
+from app.services.studies import get_study
 from app.services.study_filters import filter_frames
 from tests import factories
 
 
 @pytest.fixture
+def database_url(demo_database_url: str) -> str:
+    """Every test here reads the demo study: a copy of one loaded once per test process."""
+    return demo_database_url
+
+
+@pytest.fixture
 def demo(db: Session) -> Study:
-    study = load_demo_study(db)
-    assert study is not None
-    return study
+    return get_study(db, DEMO_SLUG)  # 20 synthetic participants written through the models
 
 
 @pytest.fixture
