@@ -20,7 +20,7 @@ from app.models.benchmark import Benchmark, BenchmarkCreate, BenchmarkStudyAdd
 from app.services import benchmark_bundles as service, benchmarks, bundles
 from app.services.frame_writer import write_synthetic_study
 from tests import factories
-from tests.support.databases import backends, two_databases
+from tests.support.databases import backends, fresh_sqlite_copy, two_databases
 
 #: Two measures keep the comparison quick; the round trip compares every table of it.
 MEASURES = ["warmth_norm", "R_extra_r"]
@@ -116,15 +116,25 @@ def test_a_round_trip_into_an_empty_database(backend: str, tmp_path: Path) -> No
             target.dispose()
 
 
-@pytest.fixture
-def exported(db: Session) -> bytes:
-    benchmark = two_labs(db)
-    return bundle_bytes(db.get_bind(), benchmark)  # type: ignore[arg-type]
+@pytest.fixture(scope="module")
+def exported(sqlite_template: Path, tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    """The bundle of :func:`two_labs`, made once for the module in a database of its own
+    (building it costs seconds: each member's bundle carries its statistics); each test
+    imports it into its own database."""
+    url = fresh_sqlite_copy(sqlite_template, tmp_path_factory.mktemp("exported"))
+    engine = make_engine(url)
+    try:
+        with Session(engine, expire_on_commit=False) as db:
+            benchmark = two_labs(db)
+        return bundle_bytes(engine, benchmark)
+    finally:
+        engine.dispose()
 
 
 def test_taken_slugs_are_refused_until_a_prefix_and_slug_are_given(
     db: Session, exported: bytes
 ) -> None:
+    service.import_benchmark_bundle(db, io.BytesIO(exported), actor=None)  # bench, lab-a, lab-b
     with pytest.raises(Conflict, match="A benchmark with slug 'bench' exists"):
         service.import_benchmark_bundle(db, io.BytesIO(exported), actor=None)
     with pytest.raises(Conflict) as refused:
