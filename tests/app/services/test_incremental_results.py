@@ -13,32 +13,22 @@ import pytest
 from sqlmodel import Session, col, select
 
 from analysis import rcm
-from analysis.synthetic import synthetic_study
-from app.errors import Conflict
 from app.models import (
-    Participant,
-    ParticipantStatus,
-    Response,
     RobotSummary,
     SummaryStatus,
     Trial,
     TrialKind,
     TrialStatus,
 )
-from app.models.questionnaire import CorrectionCreate
 from app.models.robot import SummaryAttach
 from app.models.session import HumanTimeCorrection
-from app.models.study import StudyCreate
 from app.services.frame_loader import load_study_frames
-from app.services.frame_writer import write_synthetic_study
-from app.services.participants import withdraw_participant
-from app.services.questionnaires import correct_answer
 from app.services.robot_summaries import attach_summary, discard_summary
 from app.services.sessions import correct_human_time
 from app.services.statistics import filtered_statistics
-from app.services.studies import create_study
 from app.services.trial_inputs import gather_trial_inputs, trials_with_metrics
 from tests import factories
+from tests.support import study_changes
 
 #: Stored and recomputed values may differ only by floating-point rounding.
 TOLERANCE = 1e-12
@@ -92,20 +82,13 @@ def random_summary_fields(rng: random.Random) -> dict[str, Any]:
     }
 
 
-class StudyUnderChange:
-    """A small synthetic study and the changes an experimenter and the robots make to it."""
+class StudyUnderChange(study_changes.StudyUnderChange):
+    """The changes an experimenter and the robots make."""
 
-    def __init__(self, db: Session, rng: random.Random) -> None:
-        self.db, self.rng = db, rng
-        self.study = create_study(
-            db,
-            study_create=StudyCreate(slug=f"inc-{uuid.uuid4().hex[:8]}", template="carton-task"),
-            actor=None,
-        )
-        write_synthetic_study(
-            db, study=self.study, generated=synthetic_study(4, seed=rng.randint(0, 10**6))
-        )
-        self.actor = factories.make_user(db)
+    slug_prefix = "inc"
+
+    def add_someone(self) -> str:
+        return self.insert_visit()
 
     def robot_trials(self) -> list[Trial]:
         return list(
@@ -140,24 +123,6 @@ class StudyUnderChange:
         factories.make_response(self.db, self.study, visit, block, values)
         return f"insert visit {visit.id}"
 
-    def correct_an_answer(self) -> str:
-        responses = list(self.db.exec(select(Response).where(Response.study_id == self.study.id)))
-        response = self.rng.choice(responses)
-        item = self.rng.choice(response.item_order or factories.ROSAS_ITEMS)
-        for value in self.rng.sample(range(1, 10), 9):
-            try:
-                correct_answer(
-                    self.db,
-                    study=self.study,
-                    response=response,
-                    correction=CorrectionCreate(item=item, value=value, reason="typo"),
-                    actor=self.actor,
-                )
-                return f"correct {item} of response {response.id} to {value}"
-            except Conflict:  # already that value
-                continue
-        raise AssertionError("no value differed")
-
     def correct_a_time(self) -> str:
         trial = self.rng.choice(self.robot_trials())
         seconds = round(self.rng.uniform(15.0, 90.0), 3)
@@ -169,23 +134,6 @@ class StudyUnderChange:
             actor=self.actor,
         )
         return f"correct the time of trial {trial.id} to {seconds}"
-
-    def withdraw(self) -> str:
-        active = list(
-            self.db.exec(
-                select(Participant).where(
-                    Participant.study_id == self.study.id,
-                    Participant.status != ParticipantStatus.withdrawn,
-                )
-            )
-        )
-        if len(active) <= 2:  # keep enough people for the statistics to have something
-            return self.insert_visit()
-        participant = self.rng.choice(active)
-        withdraw_participant(
-            self.db, study=self.study, participant=participant, reason="test", actor=self.actor
-        )
-        return f"withdraw {participant.code}"
 
     def replace_a_summary(self) -> str:
         """The experimenter attaches another summary to a trial (the old one is unassigned)."""

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import random
-import uuid
 from typing import Any
 
 import pandas as pd
@@ -14,21 +13,13 @@ import pytest
 from sqlmodel import Session, col, select
 
 from analysis.scoring import factor_scores, one_response_scores
-from analysis.synthetic import synthetic_study
-from app.errors import Conflict
 from app.instruments import item_factor_map, load_instrument, reverse_keyed_items
 from app.models import (
-    Participant,
-    ParticipantStatus,
-    Response,
     ResponseScore,
 )
 from app.models.questionnaire import CorrectionCreate, ResponseSubmit
-from app.models.study import StudyCreate
 from app.services import response_scores
 from app.services.frame_loader import load_study_frames
-from app.services.frame_writer import write_synthetic_study
-from app.services.participants import withdraw_participant
 from app.services.quality_reviews import flag_table, review_flag
 from app.services.questionnaires import correct_answer, submit_response, tablet_state
 from app.services.results import (
@@ -45,8 +36,8 @@ from app.services.statistics import (
     filter_frames,
     filtered_statistics,
 )
-from app.services.studies import create_study
 from tests import factories
+from tests.support import study_changes
 from tests.support.waiting import wait_until
 
 #: Stored and recomputed means may differ only by floating-point rounding; counts not at all.
@@ -86,25 +77,17 @@ def assert_same(stored: Any, recomputed: Any, where: str) -> None:
         assert stored == recomputed, where
 
 
-class StudyUnderChange:
-    """A small synthetic study (written in bulk, as a bundle import writes) and the changes the
-    tablets, the experimenter and the reviewers make to it."""
+class StudyUnderChange(study_changes.StudyUnderChange):
+    """The changes the tablets, the experimenter and the reviewers make."""
+
+    slug_prefix = "scores"
 
     def __init__(self, db: Session, rng: random.Random) -> None:
-        self.db, self.rng = db, rng
-        self.study = create_study(
-            db,
-            study_create=StudyCreate(slug=f"scores-{uuid.uuid4().hex[:8]}", template="carton-task"),
-            actor=None,
-        )
-        write_synthetic_study(
-            db, study=self.study, generated=synthetic_study(4, seed=rng.randint(0, 10**6))
-        )
-        self.actor = factories.make_user(db)
+        super().__init__(db, rng)
         self.rosas = [item.id for item in load_instrument("rosas").items]
 
-    def responses(self) -> list[Response]:
-        return list(self.db.exec(select(Response).where(Response.study_id == self.study.id)))
+    def add_someone(self) -> str:
+        return self.submit_by_tablet()
 
     def submit(self, *, on_paper: bool) -> str:
         """A new visit whose first questionnaire arrives from the tablet (or on paper): random
@@ -144,40 +127,6 @@ class StudyUnderChange:
 
     def submit_on_paper(self) -> str:
         return self.submit(on_paper=True)
-
-    def correct_an_answer(self) -> str:
-        response = self.rng.choice(self.responses())
-        item = self.rng.choice(self.rosas)
-        for value in self.rng.sample(range(1, 10), 9):
-            try:
-                correct_answer(
-                    self.db,
-                    study=self.study,
-                    response=response,
-                    correction=CorrectionCreate(item=item, value=value, reason="typo"),
-                    actor=self.actor,
-                )
-                return f"correct {item} of response {response.id} to {value}"
-            except Conflict:  # already that value
-                continue
-        raise AssertionError("no value differed")
-
-    def withdraw(self) -> str:
-        active = list(
-            self.db.exec(
-                select(Participant).where(
-                    Participant.study_id == self.study.id,
-                    Participant.status != ParticipantStatus.withdrawn,
-                )
-            )
-        )
-        if len(active) <= 2:  # keep enough people for the statistics to have something
-            return self.submit_by_tablet()
-        participant = self.rng.choice(active)
-        withdraw_participant(
-            self.db, study=self.study, participant=participant, reason="test", actor=self.actor
-        )
-        return f"withdraw {participant.code}"
 
     def exclude_by_review(self) -> str:
         flags = flag_table(self.db, self.study)
