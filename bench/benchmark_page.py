@@ -59,13 +59,13 @@ def _correct_one_answer(db: Session, study: Any, actor: Any, index: int) -> None
 def run(quick: bool) -> dict[str, Any]:
     from analysis.synthetic import synthetic_study
     from app.db import make_engine, upgrade_database
+    from app.models import Role
     from app.models.benchmark import BenchmarkCreate, BenchmarkStudyAdd
     from app.models.study import StudyCreate
+    from app.models.user import UserCreate
     from app.services import benchmarks
     from app.services.frame_writer import write_synthetic_study
     from app.services.studies import DEFAULT_TEMPLATE, create_study, get_study
-    from app.models import Role
-    from app.models.user import UserCreate
     from app.services.users import create_user
 
     n_studies, n_participants, repeats = (2, 4, 1) if quick else (50, 20, 3)
