@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import zenoh
 from fastapi.testclient import TestClient
 from sqlmodel import select
 
@@ -43,6 +44,8 @@ from tests.support.databases import backends
 from tests.support.waiting import wait_until
 
 __all__ = ["short_run"]  # the session fixture, imported for pytest
+
+BLOCK = zenoh.CongestionControl.BLOCK
 
 HUMAN_TIME_S = 26.0
 T0_S = 1_797_000_000.25
@@ -244,7 +247,7 @@ def test_bad_samples_are_dead_lettered_with_their_reason_and_nothing_stalls(
             wrong_key = keys.data_key(
                 "rmw_zenoh", topic=odom, msgtype="nav_msgs/msg/Odometry", type_hash=WRONG_HASH
             )
-            bus.robot_session.put(wrong_key, good)
+            bus.robot_session.put(wrong_key, good, congestion_control=BLOCK)
         publisher.publish_encoded(odom, good)  # after the bad ones: still taken
         wait_until(
             lambda: decoded(bus, robot_id, "odometry") == 1,
@@ -336,12 +339,15 @@ def test_lost_samples_are_reported_as_sequence_gaps(bus: RosBus, short_run: SimR
         publisher.publish_all([m for m in motion if m[0] != odom])
         for seq, (_topic, msgtype, t_ns, message) in enumerate(odometry, start=1):
             if seq not in lost:
+                # BLOCK as the publishers do: Zenoh's default drops samples of a burst on a
+                # busy machine, and only the numbers in `lost` may be missing.
                 bus.robot_session.put(
                     publisher.keys[odom],
                     messages.encode(message, msgtype, robot.distro),
                     attachment=(
                         keys.make_attachment(seq, t_ns, gid) if bus.route == "rmw_zenoh" else None
                     ),
+                    congestion_control=BLOCK,
                 )
         wait_until(
             lambda: decoded(bus, robot_id, "odometry") == len(odometry) - len(lost),
