@@ -129,10 +129,28 @@ def integer(value: Any) -> str:
 
 def json_records(frame: pd.DataFrame) -> list[dict[str, Any]]:
     """A frame's rows as JSON objects (:func:`json_value` of every cell)."""
-    return [
-        {str(key): json_value(value) for key, value in row.items()}
-        for row in frame.to_dict("records")
-    ]
+    keys = [str(key) for key in frame.columns]
+    if not keys:
+        return [{} for _ in range(len(frame))]
+    # Column by column: a float or integer column converts in one NumPy pass instead of one
+    # json_value call per cell (the benchmark comparison turns thousands of rows into JSON).
+    columns = [_json_column(frame.iloc[:, i]) for i in range(len(keys))]
+    return [dict(zip(keys, row, strict=True)) for row in zip(*columns, strict=True)]
+
+
+def _json_column(column: pd.Series) -> list[Any]:
+    """One column's cells as :func:`json_value` would give them."""
+    kind = column.dtype.kind if isinstance(column.dtype, np.dtype) else ""
+    if kind == "f":
+        values = column.to_numpy()
+        cells = values.tolist()
+        if not np.isfinite(values).all():
+            for i in np.flatnonzero(~np.isfinite(values)):
+                cells[i] = None
+        return cells
+    if kind and kind in "iub":
+        return column.to_numpy().tolist()
+    return [json_value(value) for value in column.tolist()]
 
 
 def json_value(value: Any) -> Any:

@@ -45,6 +45,7 @@ __all__ = [
     "MetaAnalysis",
     "meta_table",
     "paired_contrast_effects",
+    "paired_contrasts",
     "random_effects",
 ]
 
@@ -312,6 +313,27 @@ def paired_contrast_effects(
     return keyed.contrast(a, b)
 
 
+def paired_contrasts(
+    cells: pd.DataFrame,
+    *,
+    value: str,
+    pairs: Sequence[tuple[str, str]],
+    condition: str = "condition",
+    participant: str = "participant",
+    study: str = "study",
+) -> dict[tuple[str, str], pd.DataFrame]:
+    """:func:`paired_contrast_effects` of each pair ``(a, b)`` of one measure, keyed once.
+
+    Returns
+    -------
+    dict
+        ``(a, b)`` -> the per-study frame :func:`paired_contrast_effects` returns for it.
+    """
+    require_columns(cells, [study, participant, condition, value], name="cells")
+    keyed = _Keyed.of(cells, value=value, condition=condition, participant=participant, study=study)
+    return {(a, b): keyed.contrast(a, b) for a, b in pairs}
+
+
 def meta_table(
     cells: pd.DataFrame,
     *,
@@ -347,11 +369,15 @@ def meta_table(
     rows = []
     for measure in measures:
         # Keyed once per measure, then every contrast is a few sums over its rows.
-        keyed = _Keyed.of(
-            cells, value=measure, condition=condition, participant=participant, study=study
+        by_pair = paired_contrasts(
+            cells,
+            value=measure,
+            pairs=list(itertools.combinations(levels, 2)),
+            condition=condition,
+            participant=participant,
+            study=study,
         )
-        for a, b in itertools.combinations(levels, 2):
-            per_study = keyed.contrast(a, b)
+        for (a, b), per_study in by_pair.items():
             if len(per_study) < 2:
                 continue
             fit = asdict(random_effects(per_study["effect"], per_study["variance"], method=method))

@@ -13,7 +13,8 @@ view (nothing kept: every member read), then per run an answer corrected in one 
 the view after it (the first view after a change), the same view again (nothing changed) and,
 as the baseline in the same run, the analysis alone on the cells it read
 (:func:`app.services.benchmarks.comparison_of_cells`): the ratio is what reading the
-database adds. Wall and CPU seconds of this process, median of the runs.
+database adds. A view is what the route does: the document, then its JSON body (the
+route's ``JSONResponse``). Wall and CPU seconds of this process, median of the runs.
 """
 
 from __future__ import annotations
@@ -33,6 +34,15 @@ def _timed(call: Any) -> tuple[Any, float, float]:
     wall, cpu = time.perf_counter(), time.process_time()
     result = call()
     return result, time.perf_counter() - wall, time.process_time() - cpu
+
+
+def _view(benchmarks: Any, db: Session, benchmark: Any) -> tuple[dict[str, Any], Any]:
+    """What ``GET /api/benchmarks/{slug}/comparison`` does: the document, then its JSON body."""
+    from fastapi.responses import JSONResponse
+
+    document, cells = benchmarks.benchmark_comparison(db, benchmark)
+    JSONResponse(document)  # renders the body, as the route returns it
+    return document, cells
 
 
 def _correct_one_answer(db: Session, study: Any, actor: Any, index: int) -> None:
@@ -110,18 +120,16 @@ def run(quick: bool) -> dict[str, Any]:
                 benchmarks.MEMBER_CELLS_CACHE.clear()
                 benchmarks.COMPARISON_CACHE.clear()
                 (document, cells), cold_wall, cold_cpu = _timed(
-                    lambda: benchmarks.benchmark_comparison(db, benchmark)
+                    lambda: _view(benchmarks, db, benchmark)
                 )
                 first, repeat, baseline = [], [], []
                 for index in range(repeats):
                     # A change to one member (an answer corrected, as the live page sees one),
                     # then the view: that member is read again, the models fitted again.
                     _correct_one_answer(db, members[index % n_studies], actor, index)
-                    (document, cells), wall, cpu = _timed(
-                        lambda: benchmarks.benchmark_comparison(db, benchmark)
-                    )
+                    (document, cells), wall, cpu = _timed(lambda: _view(benchmarks, db, benchmark))
                     first.append((wall, cpu))
-                    _, wall, cpu = _timed(lambda: benchmarks.benchmark_comparison(db, benchmark))
+                    _, wall, cpu = _timed(lambda: _view(benchmarks, db, benchmark))
                     repeat.append((wall, cpu))
                     _, wall, cpu = _timed(
                         lambda c=cells, m=document["measures"]: benchmarks.comparison_of_cells(

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import PlainTextResponse, Response, StreamingResponse
+from fastapi.responses import JSONResponse, PlainTextResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from app.deps import (
@@ -123,7 +123,9 @@ def comparison(
         method=method,
     )
     if format == "json":
-        return document
+        # JSON-ready already (json_records): FastAPI's jsonable_encoder walk of its thousands of
+        # rows would cost more than the json.dumps JSONResponse does (0.22 s at 50 x 20).
+        return JSONResponse(document)
     text = benchmark_service.render_comparison(document, cells, format, table=table)
     if format == "csv":
         return PlainTextResponse(

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
-from fastapi.responses import HTMLResponse, PlainTextResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 
 from app.deps import SessionDep, StudyDep, ViewerUser
 from app.errors import ERROR_RESPONSES
@@ -44,7 +44,10 @@ def study_statistics(
     format: Literal["json", "html", "latex"] = "json",
 ) -> dict[str, Any] | Response:
     if format == "json":
-        return statistics_service.study_statistics_for(db, study, **filters.model_dump())
+        # JSON-ready already (json_records, json_safe): no jsonable_encoder walk.
+        return JSONResponse(
+            statistics_service.study_statistics_for(db, study, **filters.model_dump())
+        )
     text = statistics_service.study_report(db, study, format, **filters.model_dump())
     if format == "html":
         return HTMLResponse(text, headers={"Content-Security-Policy": REPORT_CSP})

@@ -565,7 +565,7 @@ def comparison_of_cells(
     and ``leaderboard`` (per measure, the conditions by EMM, highest first, with the studies
     and participants behind each).
     """
-    from analysis.meta import paired_contrast_effects, random_effects
+    from analysis.meta import paired_contrasts, random_effects
     from analysis.pooled import pooled_mixed_model_table
 
     models, emmeans, contrasts, meta, effects = [], [], [], [], []
@@ -583,8 +583,10 @@ def comparison_of_cells(
             models += json_records(fit.models)
             emmeans += _with_counts(json_records(fit.emmeans), rows)
             contrasts += json_records(fit.contrasts)
-        for a, b in itertools.combinations(levels, 2):
-            per_study = paired_contrast_effects(rows, value=measure, a=a, b=b)
+        by_pair = paired_contrasts(
+            rows, value=measure, pairs=list(itertools.combinations(levels, 2))
+        )
+        for (a, b), per_study in by_pair.items():
             no_spread = per_study[~(per_study["variance"] > 0)]
             per_study = per_study[per_study["variance"] > 0]
             effects += [{"measure": measure, "a": a, "b": b, **r} for r in json_records(per_study)]

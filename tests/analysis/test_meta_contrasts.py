@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.meta import meta_table, paired_contrast_effects
+from analysis.meta import meta_table, paired_contrast_effects, paired_contrasts
 
 
 def _cells() -> pd.DataFrame:
@@ -81,3 +81,21 @@ def test_a_condition_nobody_has_gives_no_effects() -> None:
         "ci_low",
         "ci_high",
     ]
+
+
+def test_every_pair_keyed_once_is_each_pair_on_its_own() -> None:
+    # paired_contrasts keys the measure once for all pairs (the benchmark comparison's path);
+    # each frame must be the pandas pivot's numbers for that pair, as paired_contrast_effects.
+    cells = _cells()
+    pairs = [("X", "Y"), ("Z", "X"), ("Y", "Z"), ("X", "absent")]
+    by_pair = paired_contrasts(cells, value="v", pairs=pairs)
+    assert list(by_pair) == pairs
+    assert by_pair[("X", "absent")].empty
+    for a, b in pairs[:3]:
+        ref = _by_pandas(cells, "v", a, b)
+        got = by_pair[(a, b)]
+        assert list(got["study"]) == list(ref.index)
+        assert got["effect"].to_numpy() == pytest.approx(ref["effect"].to_numpy(), rel=1e-12)
+        assert got["variance"].to_numpy() == pytest.approx(ref["variance"].to_numpy(), rel=1e-12)
+        alone = paired_contrast_effects(cells, value="v", a=a, b=b)
+        pd.testing.assert_frame_equal(got.reset_index(drop=True), alone.reset_index(drop=True))
