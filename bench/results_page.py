@@ -20,10 +20,11 @@ models (:func:`app.services.frame_writer.write_synthetic_study`; not timed). The
   cached, an answer is corrected through the service (what a new answer changes: the
   questionnaires only) and the live page's view is asked for at once
   (:func:`app.services.results.results_view` with ``allow_stale``): wall time and the calling
-  thread's CPU (``time.thread_time``) until it answers with the descriptive part of the new
-  data (counts, sample, Table II, Fig. 3, the metric means; the stored factor scores and the
-  kept trial side) over the previous inference marked updating; the background computation
-  starts after it and is waited out before the next change;
+  thread's CPU (``time.thread_time``) until it answers (the JSON body rendered, as the route
+  does) with the descriptive part of the new data (counts, sample, Table II, Fig. 3, the
+  metric means; the stored factor scores and the kept trial side) over the previous
+  inference marked updating; the background computation starts after it and is waited out
+  before the next change;
 * ``full CPU s`` (median of 3): :func:`app.services.results.compute_results_view` after such
   a change, the process's CPU (the whole view, as the background refresh computes it);
 * ``page s``: in Debian's Chromium (when installed), a real ``hcbench serve`` process, from
@@ -49,6 +50,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from fastapi.responses import JSONResponse
 from sqlmodel import Session, select
 
 from analysis.statistics import study_statistics
@@ -189,6 +191,7 @@ def _first_view_after_a_change(
             )
         started, cpu = time.perf_counter(), time.thread_time()
         view = results_view(session, study, ResultFilters(), allow_stale=True)
+        JSONResponse(view)  # its body, as GET /api/studies/{slug}/results renders it
         cpus.append(time.thread_time() - cpu)
         walls.append(time.perf_counter() - started)
         assert view["stale"] and "tables.table-2" not in view["updating"], view["updating"]

@@ -7,10 +7,11 @@ from datetime import datetime
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
+from pydantic_core import to_json
 
 from app.deps import PageUser, SessionDep, SettingsDep, StudyDep, ViewerUser
 from app.errors import ERROR_RESPONSES
-from app.services.monitor import MonitorRow, study_monitor
+from app.services.monitor import MonitorRow, monitor_rows
 from app.services.studies import conditions_by_id
 from app.templating import condition_style, render
 from hcbench_wire.clock import utcnow
@@ -34,11 +35,13 @@ def get_monitor(
     db: SessionDep, settings: SettingsDep, _user: ViewerUser, study: StudyDep
 ) -> Response:
     now = utcnow()
-    rows = study_monitor(db, study, now=now, offline_after_s=settings.robot_offline_after_s)
-    # Encoded by pydantic in one pass: returned as a model, FastAPI would validate every row
-    # (2,000 at 2,000 visits) against the response model again before encoding it, and the
-    # page re-fetches this after every live event. ``response_model`` keeps the schema.
-    body = StudyMonitor(study=study.slug, server_time=now, rows=rows).model_dump_json()
+    rows = monitor_rows(db, study, now=now, offline_after_s=settings.robot_offline_after_s)
+    # The rows are plain dicts with the models' fields in their order, encoded by pydantic in
+    # one pass: the same bytes as ``StudyMonitor(...).model_dump_json()`` without building and
+    # validating the ~10,000 models of 2,000 visits (tests/app/services/test_monitor.py
+    # compares them), and the page re-fetches this after every live event. Returned as a
+    # model, FastAPI would also validate every row again; ``response_model`` keeps the schema.
+    body = to_json({"study": study.slug, "server_time": now, "rows": rows})
     return Response(body, media_type="application/json")
 
 

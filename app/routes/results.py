@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
+from fastapi.responses import JSONResponse
 
 from app.deps import SessionDep, StudyDep, ViewerUser
 from app.errors import ERROR_RESPONSES
@@ -16,6 +17,7 @@ router = APIRouter(prefix="/api/studies/{slug}", tags=["statistics"], responses=
 @router.get(
     "/results",
     summary="The results page's view: the statistics as HTML tables and plotly figures",
+    response_model=dict[str, Any],
 )
 def get_results(
     db: SessionDep,
@@ -31,6 +33,8 @@ def get_results(
             "new ones are computed; ask again until stale is false"
         ),
     ] = False,
-) -> dict[str, Any]:
+) -> JSONResponse:
     filters = ResultFilters(scenario, include_aborted, exclude_flagged)
-    return results_view(db, study, filters, allow_stale=allow_stale)
+    # The view is JSON-ready (plain_json): json.dumps it as it is, without FastAPI's walk of
+    # every figure's numbers once more (the live page asks for it after every change).
+    return JSONResponse(results_view(db, study, filters, allow_stale=allow_stale))

@@ -14,7 +14,7 @@ from datetime import datetime, timedelta
 from typing import Any, Literal, NamedTuple
 
 import sqlalchemy as sa
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, TypeAdapter
 from sqlmodel import Session, col, func, select
 
 from app.instruments import load_instrument
@@ -46,6 +46,7 @@ __all__ = [
     "MonitorRow",
     "MonitorTablet",
     "MonitorTrial",
+    "monitor_rows",
     "study_monitor",
 ]
 
@@ -125,16 +126,17 @@ class MonitorRow(BaseModel):
 
 
 DONE_TRIAL_STATES = (TrialStatus.completed, TrialStatus.aborted)
+_ROWS: TypeAdapter[list[MonitorRow]] = TypeAdapter(list[MonitorRow])
 
 
 @dataclass
 class _Trials:
     """What the monitor shows of a visit's trials (:func:`_note_trials`)."""
 
-    total: int = 0
+    total: int = 0  # total and done: read for visits under way only (ended ones show no trial)
     done: int = 0
     running: sa.Row[Any] | None = None
-    upcoming: sa.Row[Any] | None = None  # the next planned one
+    upcoming: sa.Row[Any] | None = None  # the next planned one; of visits under way only
     robot_id: str | None = None  # the first robot the plan names
 
 
@@ -144,27 +146,47 @@ class _Visit:
     # building ~60,000 ORM objects and their identity map was most of the monitor's time at
     # 2,000 visits.
     visit: sa.Row[Any]
-    participant: str
+    # Of a visit under way, all its blocks; of an ended one, only those still open (the
+    # only ones it shows): its row has the number of them (``blocks_total``).
     blocks: list[sa.Row[Any]] = field(default_factory=list)
     trials: _Trials = field(default_factory=_Trials)
     devices: list[sa.Row[Any]] = field(default_factory=list)
     drafts: list[sa.Row[Any]] = field(default_factory=list)
-    answered: set[tuple[int, str]] = field(default_factory=set)  # (block id, instrument key)
+    # (block id, instrument key), of blocks awaiting their questionnaire (the only ones asked)
+    answered: set[tuple[int, str]] = field(default_factory=set)
     held: set[tuple[str, str]] = field(default_factory=set)  # (kind, client id)
-    last_event: MonitorEvent | None = None
+    last_event: dict[str, Any] | None = None  # a MonitorEvent's fields
 
 
 def study_monitor(
     session: Session, study: Study, *, now: datetime, offline_after_s: float
 ) -> list[MonitorRow]:
     """One row per visit of the study, in the order the visits were planned."""
+    rows = monitor_rows(session, study, now=now, offline_after_s=offline_after_s)
+    return _ROWS.validate_python(rows)
+
+
+def monitor_rows(
+    session: Session, study: Study, *, now: datetime, offline_after_s: float
+) -> list[dict[str, Any]]:
+    """The rows of :func:`study_monitor` as plain dicts, not validated: the API's encoding.
+
+    Each has :class:`MonitorRow`'s fields in its order (nested models as dicts too), with the
+    values the model keeps, so ``pydantic_core.to_json`` of them is byte for byte the models'
+    JSON (tests/app/services/test_monitor.py compares them): building and validating the
+    ~10,000 models of 2,000 visits was a third of the monitor's time.
+    """
     visits = _load_visits(session, study)
     if not visits:
         return []
     conditions = conditions_by_id(session, study)
     robots = _robots(session, visits.values())
-    keys = [load_instrument(use.id, use.version).key for use in study_protocol(study).instruments]
     cutoff = now - timedelta(seconds=offline_after_s)
+    online = {
+        robot_id: robot.last_seen_at >= cutoff and robot.last_channel != DISCONNECTED
+        for robot_id, robot in robots.items()
+    }
+    keys = [load_instrument(use.id, use.version).key for use in study_protocol(study).instruments]
     shown = {visit_id: _shown(entry) for visit_id, entry in visits.items()}
     # When a trial or block started is read for the one of each visit shown, not for all of
     # them: 34,000 timestamps at 2,000 visits, each converted to an aware datetime.
@@ -178,11 +200,11 @@ def study_monitor(
             shown[visit_id],
             conditions,
             robots,
+            online,
             keys,
             trial_started=trial_started,
             block_started=block_started,
             now=now,
-            cutoff=cutoff,
         )
         for visit_id, entry in visits.items()
     ]
@@ -192,37 +214,71 @@ def study_monitor(
 
 
 def _load_visits(session: Session, study: Study) -> dict[int, _Visit]:
+    """The visits and what their rows show, read in a fixed number of set-based queries.
+
+    Most visits of a large study have ended and show no trial and no block but a still open
+    one: what only a visit under way shows (its trials' counts, its next trial, all its
+    blocks, the answers of a due questionnaire) is read for those only. Each of the 24,000
+    trials, 10,000 blocks and 10,000 responses of 2,000 ended visits read was a third of the
+    monitor's time.
+    """
     # Plain Core statements on the session's connection: through ``session.exec`` even a
     # select of columns goes through the ORM's loading, half of this function's time.
     session.flush()
+    visit_id = col(StudySession.id)
+    # Counted and looked up per visit by its index, not by sorting all its blocks or trials.
+    blocks_total = (
+        sa.select(sa.func.count()).where(col(SessionBlock.session_id) == visit_id)
+    ).scalar_subquery()
+    first_robot = (
+        sa.select(col(Trial.robot_id))
+        .where(
+            col(Trial.session_id) == visit_id,
+            col(Trial.robot_id).is_not(None),
+            col(Trial.robot_id) != "",
+        )
+        .order_by(col(Trial.position), col(Trial.id))
+        .limit(1)
+    ).scalar_subquery()
     rows = _rows(
         session,
         sa.select(
-            col(StudySession.id),
+            visit_id,
             col(StudySession.status),
             col(StudySession.created_at),
             col(StudySession.started_at),
             col(StudySession.ended_at),
             col(Participant.code),
+            blocks_total.label("blocks_total"),
+            first_robot.label("first_robot"),
         )
         .join(Participant, col(Participant.id) == col(StudySession.participant_id))
         .where(StudySession.study_id == study.id)
-        .order_by(col(StudySession.created_at), col(StudySession.id)),
+        .order_by(col(StudySession.created_at), visit_id),
     )
-    visits = {visit.id: _Visit(visit, visit.code) for visit in rows}
+    visits = {visit.id: _Visit(visit) for visit in rows}
     if not visits:
         return visits
+    for entry in visits.values():
+        entry.trials.robot_id = entry.visit.first_robot
     of_study = select(StudySession.id).where(StudySession.study_id == study.id)
+    under_way = of_study.where(col(StudySession.status).not_in(ENDED_VISIT_STATES))
     blocks = sa.select(
         col(SessionBlock.id),
         col(SessionBlock.session_id),
         col(SessionBlock.block_index),
         col(SessionBlock.condition_id),
         col(SessionBlock.status),
-    ).where(col(SessionBlock.session_id).in_(of_study))
+    ).where(
+        col(SessionBlock.session_id).in_(of_study),
+        sa.or_(
+            col(SessionBlock.status).in_(OPEN_BLOCK_STATES),
+            col(SessionBlock.session_id).in_(under_way),
+        ),
+    )
     for block in _rows(session, blocks.order_by(col(SessionBlock.block_index))):
         visits[block.session_id].blocks.append(block)
-    _note_trials(session, visits, of_study)
+    _note_trials(session, visits, of_study, under_way)
     devices = sa.select(
         col(TabletDevice.session_id),
         col(TabletDevice.token_hash).is_not(None).label("has_token"),
@@ -240,6 +296,7 @@ def _load_visits(session: Session, study: Study) -> dict[int, _Visit]:
             col(QuestionnaireDraft.item_order),
             col(QuestionnaireDraft.updated_at),
             col(SessionBlock.session_id),
+            col(SessionBlock.status).label("block_status"),
         )
         .join(SessionBlock, col(SessionBlock.id) == col(QuestionnaireDraft.block_id))
         .where(col(SessionBlock.session_id).in_(of_study))
@@ -248,12 +305,16 @@ def _load_visits(session: Session, study: Study) -> dict[int, _Visit]:
     for draft in _rows(session, drafts):
         visits[draft.session_id].drafts.append(draft)
         drafts_by_client[(draft.block_id, draft.client_id)] = draft
-    responses = sa.select(
-        col(Response.session_id), col(Response.block_id), col(Response.instrument)
+    # Only a block awaiting its questionnaire asks which of its instruments are answered.
+    responses = (
+        sa.select(col(Response.session_id), col(Response.block_id), col(Response.instrument))
+        .join(SessionBlock, col(SessionBlock.id) == col(Response.block_id))
+        .where(
+            Response.study_id == study.id,
+            col(SessionBlock.status) == BlockStatus.awaiting_questionnaire,
+        )
     )
-    for session_id, block_id, instrument in _rows(
-        session, responses.where(Response.study_id == study.id)
-    ):
+    for session_id, block_id, instrument in _rows(session, responses):
         if session_id in visits:
             visits[session_id].answered.add((block_id, instrument))
     _note_held(session, visits, drafts_by_client)
@@ -261,11 +322,12 @@ def _load_visits(session: Session, study: Study) -> dict[int, _Visit]:
     return visits
 
 
-def _note_trials(session: Session, visits: dict[int, _Visit], of_study: Any) -> None:
-    """Per visit: how many trials and how many done, the running one, the next planned one
-    and the first robot of the plan, reduced by the database (a visit has a dozen trials: the
+def _note_trials(
+    session: Session, visits: dict[int, _Visit], of_study: Any, under_way: Any
+) -> None:
+    """Per visit: the running trial; per visit under way, also how many trials and how many
+    done and the next planned one, reduced by the database (a visit has a dozen trials: the
     24,000 rows of 2,000 visits were the monitor's largest read)."""
-    mine = col(Trial.session_id).in_(of_study)
     counts = (
         sa.select(
             col(Trial.session_id),
@@ -274,15 +336,15 @@ def _note_trials(session: Session, visits: dict[int, _Visit], of_study: Any) -> 
                 "done"
             ),
         )
-        .where(mine)
+        .where(col(Trial.session_id).in_(under_way))
         .group_by(col(Trial.session_id))
     )
     for row in _rows(session, counts):
         visits[row.session_id].trials.total = row.total
         visits[row.session_id].trials.done = int(row.done or 0)
-    in_order = (col(Trial.position), col(Trial.id))
-    first_of_status = (
-        sa.select(
+
+    def first(status: TrialStatus, of: Any) -> sa.Select[Any]:
+        return sa.select(
             col(Trial.id),
             col(Trial.session_id),
             col(Trial.block_id),
@@ -293,31 +355,20 @@ def _note_trials(session: Session, visits: dict[int, _Visit], of_study: Any) -> 
             col(Trial.status),
             col(Trial.robot_id),
             sa.func.row_number()
-            .over(partition_by=(col(Trial.session_id), col(Trial.status)), order_by=in_order)
+            .over(partition_by=col(Trial.session_id), order_by=(col(Trial.position), col(Trial.id)))
             .label("rank"),
-        )
-        .where(mine, col(Trial.status).in_((TrialStatus.running, TrialStatus.planned)))
-        .subquery()
-    )
-    for trial in _rows(session, sa.select(first_of_status).where(first_of_status.c.rank == 1)):
+        ).where(col(Trial.session_id).in_(of), col(Trial.status) == status)
+
+    # A running trial is shown (its robot "running") even on an ended visit, as before.
+    firsts = sa.union_all(
+        first(TrialStatus.running, of_study), first(TrialStatus.planned, under_way)
+    ).subquery()
+    for trial in _rows(session, sa.select(firsts).where(firsts.c.rank == 1)):
         summary = visits[trial.session_id].trials
         if trial.status == TrialStatus.running:
             summary.running = trial
         else:
             summary.upcoming = trial
-    first_robot = (
-        sa.select(
-            col(Trial.session_id),
-            col(Trial.robot_id),
-            sa.func.row_number()
-            .over(partition_by=col(Trial.session_id), order_by=in_order)
-            .label("rank"),
-        )
-        .where(mine, col(Trial.robot_id).is_not(None), col(Trial.robot_id) != "")
-        .subquery()
-    )
-    for row in _rows(session, sa.select(first_robot).where(first_robot.c.rank == 1)):
-        visits[row.session_id].trials.robot_id = row.robot_id
 
 
 def _rows(session: Session, statement: sa.Select[Any]) -> Sequence[sa.Row[Any]]:
@@ -335,7 +386,6 @@ def _note_held(
     Any tablet may hold a visit's answers (one paired to another visit since, or unpaired),
     so every report is read; an item counts while its draft is still open on the server.
     """
-    blocks = {block.id: block for entry in visits.values() for block in entry.blocks}
     reports = select(TabletDevice.held, TabletDevice.held_reported_at).where(
         col(TabletDevice.held_reported_at).is_not(None)
     )
@@ -347,9 +397,9 @@ def _note_held(
             session_id = draft.session_id
             if not draft.instrument.startswith(f"{item.get('instrument')}/"):
                 continue
-            block = blocks[draft.block_id]
             if item.get("kind") == "draft" and (
-                block.status != BlockStatus.awaiting_questionnaire or draft.updated_at > reported_at
+                draft.block_status != BlockStatus.awaiting_questionnaire
+                or draft.updated_at > reported_at
             ):
                 continue
             visits[session_id].held.add((str(item.get("kind")), str(item.get("client_id"))))
@@ -419,9 +469,12 @@ def _note_last_events(session: Session, study: Study, visits: dict[int, _Visit])
     for event in _rows(session, latest):
         entry = visits.get(event.visit_id)
         if entry is not None:
-            entry.last_event = MonitorEvent(
-                action=event.action, at=event.at, actor=event.actor, source="audit"
-            )
+            entry.last_event = {
+                "action": event.action,
+                "at": event.at,
+                "actor": event.actor,
+                "source": "audit",
+            }
 
 
 def _started_at(
@@ -451,6 +504,7 @@ def _robots(session: Session, visits: Iterable[_Visit]) -> dict[str, Robot]:
 
 
 # --- one row ---------------------------------------------------------------------------------
+# Plain dicts with the fields of the models, in their order (see :func:`monitor_rows`).
 
 
 class _Shown(NamedTuple):
@@ -474,13 +528,13 @@ def _row(
     shown: _Shown,
     conditions: dict[int, Condition],
     robots: dict[str, Robot],
+    online: dict[str, bool],
     instrument_keys: list[str],
     *,
     trial_started: dict[int, datetime | None],
     block_started: dict[int, datetime | None],
     now: datetime,
-    cutoff: datetime,
-) -> MonitorRow:
+) -> dict[str, Any]:
     visit = entry.visit
     running, trial, block = shown
     # A block awaiting its questionnaire is still under way: the questionnaire is part of it.
@@ -492,33 +546,37 @@ def _row(
     started = block_started.get(block.id) if under_way and block is not None else None
     time_in_block = (now - started).total_seconds() if started else None
     last_event = entry.last_event
-    newest_draft = max(entry.drafts, key=lambda d: d.updated_at, default=None)
-    if newest_draft is not None and (last_event is None or newest_draft.updated_at > last_event.at):
-        last_event = MonitorEvent(
-            action="tablet.answer", at=newest_draft.updated_at, actor=None, source="tablet_draft"
-        )
-    return MonitorRow(
-        session_id=visit.id,
-        participant=entry.participant,
-        status=visit.status,
-        created_at=visit.created_at,
-        started_at=visit.started_at,
-        ended_at=visit.ended_at,
-        block=(
-            _block_view(block, block_started.get(block.id), conditions, len(entry.blocks))
+    if entry.drafts:
+        newest_draft = max(entry.drafts, key=lambda d: d.updated_at)
+        if last_event is None or newest_draft.updated_at > last_event["at"]:
+            last_event = {
+                "action": "tablet.answer",
+                "at": newest_draft.updated_at,
+                "actor": None,
+                "source": "tablet_draft",
+            }
+    return {
+        "session_id": visit.id,
+        "participant": visit.code,
+        "status": visit.status,
+        "created_at": visit.created_at,
+        "started_at": visit.started_at,
+        "ended_at": visit.ended_at,
+        "block": (
+            _block_view(block, block_started.get(block.id), conditions, visit.blocks_total)
             if block
             else None
         ),
-        trial=(
+        "trial": (
             _trial_view(trial, trial_started.get(trial.id), entry.trials, conditions)
             if trial
             else None
         ),
-        robot=_robot_view(entry, trial, running, robots, cutoff),
-        tablet=_tablet_view(entry, instrument_keys),
-        time_in_block_s=time_in_block,
-        last_event=last_event,
-    )
+        "robot": _robot_view(entry, trial, running, robots, online),
+        "tablet": _tablet_view(entry, instrument_keys),
+        "time_in_block_s": time_in_block,
+        "last_event": last_event,
+    }
 
 
 def _block_view(
@@ -526,17 +584,17 @@ def _block_view(
     started_at: datetime | None,
     conditions: dict[int, Condition],
     total: int,
-) -> MonitorBlock:
+) -> dict[str, Any]:
     condition = conditions[block.condition_id]
-    return MonitorBlock(
-        index=block.block_index,
-        number=block.block_index + 1,
-        condition=condition.code,
-        condition_label=condition.label,
-        status=block.status,
-        started_at=started_at,
-        blocks_total=total,
-    )
+    return {
+        "index": block.block_index,
+        "number": block.block_index + 1,
+        "condition": condition.code,
+        "condition_label": condition.label,
+        "status": block.status,
+        "started_at": started_at,
+        "blocks_total": total,
+    }
 
 
 def _trial_view(
@@ -544,20 +602,20 @@ def _trial_view(
     started_at: datetime | None,
     trials: _Trials,
     conditions: dict[int, Condition],
-) -> MonitorTrial:
+) -> dict[str, Any]:
     assert trial.id is not None
     condition = conditions.get(trial.condition_id) if trial.condition_id else None
-    return MonitorTrial(
-        id=trial.id,
-        position=trial.position,
-        kind=trial.kind,
-        scenario=trial.scenario,
-        condition=condition.code if condition else None,
-        status=trial.status,
-        started_at=started_at,
-        trials_done=trials.done,
-        trials_total=trials.total,
-    )
+    return {
+        "id": trial.id,
+        "position": trial.position,
+        "kind": trial.kind,
+        "scenario": trial.scenario,
+        "condition": condition.code if condition else None,
+        "status": trial.status,
+        "started_at": started_at,
+        "trials_done": trials.done,
+        "trials_total": trials.total,
+    }
 
 
 def _robot_view(
@@ -565,55 +623,52 @@ def _robot_view(
     trial: sa.Row[Any] | None,
     running: sa.Row[Any] | None,
     robots: dict[str, Robot],
-    cutoff: datetime,
-) -> MonitorRobot | None:
+    online: dict[str, bool],
+) -> dict[str, Any] | None:
     """The robot of the current trial, else the visit's robot (the first one its plan names)."""
     robot_id = (trial.robot_id if trial else None) or entry.trials.robot_id
     if robot_id is None:
         return None
     known = robots.get(robot_id)
-    online = (
-        known is not None and known.last_seen_at >= cutoff and known.last_channel != DISCONNECTED
-    )
+    is_online = online.get(robot_id, False)  # known, heard from lately and not disconnected
     runs_here = running is not None and running.robot_id == robot_id
-    return MonitorRobot(
-        robot_id=robot_id,
-        state="running" if runs_here else ("online" if online else "offline"),
-        online=online,
-        last_seen_at=known.last_seen_at if known else None,
-    )
+    return {
+        "robot_id": robot_id,
+        "state": "running" if runs_here else ("online" if is_online else "offline"),
+        "online": is_online,
+        "last_seen_at": known.last_seen_at if known else None,
+    }
 
 
-def _tablet_view(entry: _Visit, instrument_keys: list[str]) -> MonitorTablet:
+def _tablet_view(entry: _Visit, instrument_keys: list[str]) -> dict[str, Any]:
     """What the visit's tablet shows, in the words of the console (tablets.tablet_status)."""
     visit = entry.visit
     paired = [d for d in entry.devices if d.has_token and d.unpaired_at is None]
     seen = [d.last_seen_at for d in paired if d.last_seen_at]
-    common = {
-        "paired": bool(paired),
-        "devices": len(paired),
-        "held": len(entry.held),
-        "last_seen_at": max(seen) if seen else None,
-    }
+
+    def tablet(
+        screen: str, showing: str, answered: int | None = None, total: int | None = None
+    ) -> dict[str, Any]:
+        return {
+            "paired": bool(paired),
+            "devices": len(paired),
+            "screen": screen,
+            "showing": showing,
+            "answered": answered,
+            "total": total,
+            "held": len(entry.held),
+            "last_seen_at": max(seen) if seen else None,
+        }
+
+    if not paired:
+        return tablet("none", "No tablet paired.")
     if visit.status in ENDED_VISIT_STATES:
-        if not paired:
-            return MonitorTablet(
-                screen="none", showing="No tablet paired.", answered=None, total=None, **common
-            )
         completed = visit.status == SessionStatus.completed
         why = "the visit is complete" if completed else "the visit was aborted"
-        return MonitorTablet(
-            screen="done", showing=f"“All done” screen: {why}.", answered=None, total=None, **common
-        )
-    if not paired:
-        return MonitorTablet(
-            screen="none", showing="No tablet paired.", answered=None, total=None, **common
-        )
+        return tablet("done", f"“All done” screen: {why}.")
     due = next((b for b in entry.blocks if b.status == BlockStatus.awaiting_questionnaire), None)
     if due is None:
-        return MonitorTablet(
-            screen="waiting", showing="Waiting screen", answered=None, total=None, **common
-        )
+        return tablet("waiting", "Waiting screen")
     key = next((k for k in instrument_keys if (due.id, k) not in entry.answered), None)
     # Every instrument answered but the block not yet completed: shown as no answer yet, as
     # the console says it.
@@ -630,10 +685,4 @@ def _tablet_view(entry: _Visit, instrument_keys: list[str]) -> MonitorTablet:
             f"All {total} answered; submission not received yet "
             "(a tablet offline sends it when its connection is back)"
         )
-    return MonitorTablet(
-        screen="questionnaire",
-        showing=showing,
-        answered=answered,
-        total=total or None,
-        **common,
-    )
+    return tablet("questionnaire", showing, answered, total or None)

@@ -8,6 +8,8 @@ experimenter watches during the study is what the analyst later exports.
 from __future__ import annotations
 
 import base64
+import hashlib
+import json
 import logging
 import math
 import threading
@@ -142,7 +144,6 @@ def descriptive_view(session: Session, study: Study, filters: ResultFilters) -> 
     the sample and Table II) and ``figures`` (``factor_means``, Fig. 3, and
     ``metric_means``), each equal to those of the full view of the same data.
     """
-    from analysis.figures import study_figures
     from analysis.html_report import html_descriptive_tables
 
     loaded = load_study_frames(
@@ -157,14 +158,43 @@ def descriptive_view(session: Session, study: Study, filters: ResultFilters) -> 
         loaded, scenario=filters.scenario, include_aborted=filters.include_aborted
     )
     descriptive = descriptive_statistics_of_frames(frames)
-    figures = study_figures({**descriptive, "table_3": []})
     return {
         "generated_at": utcnow().isoformat(),
         "synthetic": descriptive["synthetic"],
         "n": descriptive["n"],
         "tables": html_descriptive_tables(descriptive),
-        "figures": {name: plain_json(figure.to_dict()) for name, figure in figures.items()},
+        "figures": descriptive_figures(descriptive),
     }
+
+
+def descriptive_figures(descriptive: dict[str, Any]) -> dict[str, Any]:
+    """Fig. 3 and the metric means of :func:`descriptive_view` as plain JSON, each kept per
+    the Table II rows it is drawn from (:data:`FIGURE_CACHE`).
+
+    A figure is a function of those rows and the study's conditions, factors and metrics
+    only; after a new answer the robot metrics' rows are the same, and plotly would spend
+    about 0.15 s building that figure again (its template's copies and validation).
+    """
+    from analysis.figures import study_figures
+
+    figures: dict[str, Any] = {}
+    for group, name in (("factor", "factor_means"), ("metric", "metric_means")):
+        rows = [row for row in descriptive["table_2"] if row.get("group") == group]
+        inputs = {
+            "figure": name,
+            "rows": rows,
+            **{k: list(descriptive[k]) for k in ("conditions", "factors", "metrics")},
+        }
+        key = hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()
+
+        def draw(rows: list[dict[str, Any]] = rows, name: str = name) -> Any:
+            drawn = study_figures({**descriptive, "table_2": rows, "table_3": []})
+            return plain_json(drawn[name].to_dict()) if name in drawn else None
+
+        figure = FIGURE_CACHE.get(key, draw)
+        if figure is not None:
+            figures[name] = figure
+    return figures
 
 
 def updating_view(stale: dict[str, Any], fresh: dict[str, Any]) -> dict[str, Any]:
@@ -348,6 +378,9 @@ RESULTS_CACHE = ResultsCache(size=32)
 #: The study's :class:`TrialSide` per version of it (:func:`cached_trial_side`); two studies'
 #: worth, each the size of its trials frame.
 TRIAL_SIDE_CACHE = ResultsCache(size=2)
+#: :func:`descriptive_figures`' figures as JSON per SHA-256 of what they are drawn from (a
+#: string key: ``newest`` keeps no entry for it); each a few kilobytes.
+FIGURE_CACHE = ResultsCache(size=64)
 
 
 def compute_results_view(session: Session, study: Study, filters: ResultFilters) -> dict[str, Any]:
