@@ -168,9 +168,27 @@ def _store_trial_figures(_mapper: object, _connection: object, summary: RobotSum
     figures = summary_trial_figures(
         **{name: getattr(summary, name) for name in TRIAL_FIGURE_SOURCES}
     )
-    summary.metrics_stored = figures is not None
-    for name in STORED_TRIAL_FIGURES:
-        setattr(summary, name, None if figures is None else figures[name])
+    for name, value in _trial_figure_columns(figures).items():
+        setattr(summary, name, value)
+
+
+def _trial_figure_columns(figures: dict[str, Any] | None) -> dict[str, Any]:
+    """``metrics_stored`` and the :data:`STORED_TRIAL_FIGURES` columns for these figures."""
+    return {
+        "metrics_stored": figures is not None,
+        **{name: None if figures is None else figures[name] for name in STORED_TRIAL_FIGURES},
+    }
+
+
+def derived_summary_columns(values: dict[str, Any]) -> dict[str, Any]:
+    """What the write hooks above derive, for a summary inserted without the ORM's unit of
+    work (the bus's batch insert): the sample count and the trial figures, from ``values``,
+    the row's other columns."""
+    figures = summary_trial_figures(**{name: values[name] for name in TRIAL_FIGURE_SOURCES})
+    return {
+        "near_speed_sample_count": len(values["near_speed_samples_mps"]),
+        **_trial_figure_columns(figures),
+    }
 
 
 #: The columns :func:`summary_trial_figures` fills.

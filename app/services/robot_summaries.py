@@ -42,6 +42,7 @@ from app.models.robot import (
     RobotDeadLetterPublic,
     RobotSummaryPublic,
     SummaryAttach,
+    derived_summary_columns,
 )
 from app.services.audit import record_event
 from app.services.robot_context import study_parameters
@@ -288,25 +289,55 @@ def refusal(trial: Trial, robot_id: str) -> str | None:
     return None
 
 
-def _summary_row(item: IncomingSummary) -> RobotSummary:
+def _summary_values(item: IncomingSummary) -> dict[str, Any]:
+    """A new summary's columns (all but the id) as the bus's batch insert writes them."""
     message = item.message
-    return RobotSummary(
-        message_id=str(message.message_id),
-        robot_id=message.robot_id,
-        received_at=item.received_at,
-        reported_trial_id=message.trial_id,
-        started_at=message.started_at,
-        ended_at=message.ended_at,
-        duration_s=message.duration_s,
-        path_length_m=message.path_length_m,
-        collisions=message.collisions,
-        v_max_mps=message.v_max_mps,
-        people=[person.model_dump() for person in message.people],
-        near_speed_samples_mps=list(message.near_speed_samples_mps),
-        has_trajectory=message.trajectory is not None,
-        payload_sha256=item.sha256,
-        raw_payload=item.text,
-    )
+    return {
+        "message_id": str(message.message_id),
+        "robot_id": message.robot_id,
+        "received_at": item.received_at,
+        "status": SummaryStatus.unassigned,
+        "status_reason": None,
+        "trial_id": None,
+        "study_id": None,
+        "reported_trial_id": message.trial_id,
+        "started_at": message.started_at,
+        "ended_at": message.ended_at,
+        "duration_s": message.duration_s,
+        "path_length_m": message.path_length_m,
+        "collisions": message.collisions,
+        "v_max_mps": message.v_max_mps,
+        "people": [person.model_dump() for person in message.people],
+        "near_speed_samples_mps": list(message.near_speed_samples_mps),
+        "has_trajectory": message.trajectory is not None,
+        "computed": None,
+        "disagreements": [],
+        "payload_sha256": item.sha256,
+        "raw_payload": item.text,
+    }
+
+
+# Built once: the bus runs it for every batch. RETURNING in parameter order gives each row's
+# id, as the flush did (on SQLite that is still one INSERT per row, run by SQLAlchemy's
+# "insertmanyvalues" without any Python object per row).
+_INSERT_SUMMARIES = sa.insert(RobotSummary).returning(
+    col(RobotSummary.id), sort_by_parameter_order=True
+)
+
+
+def _insert_summaries(session: Session, rows: list[dict[str, Any]]) -> list[int]:
+    """Insert new summaries in one executemany; their ids, in the order of ``rows``.
+
+    Not through the unit of work: building a RobotSummary (SQLModel sets each of its 35
+    fields through SQLAlchemy's and pydantic's attribute machinery) and flushing it cost
+    more than the row's insert itself. The columns the model's write hooks derive (the
+    sample count, the trial figures) come from the same function the hooks call.
+    """
+    if not rows:
+        return []
+    for row in rows:
+        row.update(derived_summary_columns(row))
+    return list(session.exec(_INSERT_SUMMARIES, params=rows).scalars())
 
 
 def _storable(text: str) -> str:
@@ -414,38 +445,44 @@ def store_incoming(
     outcomes = [_rejected_outcome(item) for item in dead]
     session.add_all([_dead_letter_row(item) for item in dead])
     placement = _Placement.load(session, fresh)
-    stored: list[tuple[RobotSummary, Trial | None]] = []
+    stored: list[tuple[dict[str, Any], Trial | None]] = []
     for item in fresh:
-        row = _summary_row(item)
+        row = _summary_values(item)
         trial, reason = placement.trial_for(item.message)
         if trial is None:
-            row.status, row.status_reason = SummaryStatus.unassigned, reason
+            row["status_reason"] = reason
         else:
             assert trial.id is not None
             study = placement.studies[trial.study_id]
-            row.status, row.trial_id, row.study_id = SummaryStatus.assigned, trial.id, study.id
-            row.computed, row.disagreements = recompute(item.message, study)
+            row["status"], row["trial_id"], row["study_id"] = (
+                SummaryStatus.assigned,
+                trial.id,
+                study.id,
+            )
+            row["computed"], row["disagreements"] = recompute(item.message, study)
             placement.taken[trial.id] = -1  # a second summary for it in this batch waits
-        session.add(row)
         stored.append((row, trial))
-    session.flush()
-    for row, trial in stored:
+    session.flush()  # the dead letters
+    summary_ids = _insert_summaries(session, [row for row, _ in stored])
+    for (row, trial), summary_id in zip(stored, summary_ids, strict=True):
         ended = False
         if trial is not None and trial.id is not None:
-            placement.taken[trial.id] = row.id or -1
-            ended = _end_baseline_run(session, trial, row)
+            placement.taken[trial.id] = summary_id
+            ended = _end_baseline_run(
+                session, trial, summary_id, robot_id=row["robot_id"], at=row["received_at"]
+            )
         outcomes.append(
             SummaryOutcome(
-                robot_id=row.robot_id,
-                message_id=row.message_id,
+                robot_id=row["robot_id"],
+                message_id=row["message_id"],
                 outcome="stored",
-                summary_id=row.id,
-                status=row.status,
-                trial_id=row.trial_id,
+                summary_id=summary_id,
+                status=row["status"],
+                trial_id=row["trial_id"],
                 study=placement.studies[trial.study_id].slug if trial else "",
                 session_id=trial.session_id if trial else None,
-                reason=row.status_reason,
-                disagreements=len(row.disagreements),
+                reason=row["status_reason"],
+                disagreements=len(row["disagreements"]),
                 ended_trial=ended,
             )
         )
@@ -461,7 +498,9 @@ def store_incoming(
     return outcomes
 
 
-def _end_baseline_run(session: Session, trial: Trial, summary: RobotSummary) -> bool:
+def _end_baseline_run(
+    session: Session, trial: Trial, summary_id: int, *, robot_id: str, at: datetime
+) -> bool:
     """End a running robot-alone baseline run now that its summary is here; True if it ended.
 
     T^r and D^r come from the summary, so the run is over when it arrives; waiting for the
@@ -471,11 +510,11 @@ def _end_baseline_run(session: Session, trial: Trial, summary: RobotSummary) -> 
     if trial.kind != TrialKind.robot_baseline or trial.status != TrialStatus.running:
         return False
     before = {"status": trial.status, "ended_at": None}
-    trial.status, trial.ended_at = TrialStatus.completed, summary.received_at
+    trial.status, trial.ended_at = TrialStatus.completed, at
     session.add(trial)
     record_event(
         session,
-        actor=f"robot:{summary.robot_id}",
+        actor=f"robot:{robot_id}",
         action="trial.stop",
         entity_type="trial",
         entity_id=trial.id,
@@ -484,7 +523,7 @@ def _end_baseline_run(session: Session, trial: Trial, summary: RobotSummary) -> 
         after={
             "status": trial.status,
             "ended_at": trial.ended_at.isoformat(),
-            "ended_by": f"robot summary #{summary.id}",
+            "ended_by": f"robot summary #{summary_id}",
         },
     )
     return True
