@@ -42,6 +42,7 @@ from app.models import StudySession
 from app.models.study import StudyCreate
 from app.services.frame_writer import write_synthetic_study
 from app.services.studies import create_study
+from bench._process import cpu_seconds, wait_until_idle
 from tests.support.server import (
     LOOPBACK,
     create_token_in_process,
@@ -123,6 +124,9 @@ def _one_size(n: int) -> dict[str, Any]:
             running_server(env, data_dir) as server,
             httpx.Client(base_url=server.base_url, headers=headers, timeout=120) as client,
         ):
+            # Not before the warm-up thread's import of the statistics stack is done: it used
+            # to land on the first size's pages (20 participants), as CPU and latency.
+            wait_until_idle(server.process.pid)
             rows = [
                 {"name": name, "path": path, **_measure(client, path, server.process.pid)}
                 for name, path in targets(console_session_id or 1)
@@ -134,12 +138,6 @@ def _one_size(n: int) -> dict[str, Any]:
     return {"participants": n, "load_average_1m": (load_before, os.getloadavg()[0]), "rows": rows}
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds the process has used (fields 14 and 15 of /proc/PID/stat)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _measure(client: httpx.Client, path: str, pid: int | None = None) -> dict[str, Any]:
     client_ms: list[float] = []
     server_ms: list[float] = []
@@ -147,7 +145,7 @@ def _measure(client: httpx.Client, path: str, pid: int | None = None) -> dict[st
     cpu_before = 0.0
     for attempt in range(WARM_UP + REQUESTS):
         if attempt == WARM_UP and pid is not None:
-            cpu_before = _cpu_s(pid)
+            cpu_before = cpu_seconds(pid)
         started = time.perf_counter()
         answer = client.get(path)
         elapsed = (time.perf_counter() - started) * 1000
@@ -160,7 +158,7 @@ def _measure(client: httpx.Client, path: str, pid: int | None = None) -> dict[st
         if timing:
             server_ms.append(float(timing.group(1)))
     assert answer is not None
-    cpu_ms = (_cpu_s(pid) - cpu_before) * 1000 / REQUESTS if pid is not None else None
+    cpu_ms = (cpu_seconds(pid) - cpu_before) * 1000 / REQUESTS if pid is not None else None
     return {
         "cpu_ms": None if cpu_ms is None else round(cpu_ms, 1),
         "client_ms": round(statistics.median(client_ms), 2),

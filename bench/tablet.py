@@ -34,6 +34,7 @@ from sqlmodel import Session
 from app.db import make_engine, upgrade_database
 from app.security import CSRF_COOKIE, CookieSigner, new_csrf_cookie
 from app.services import questionnaires, tablets
+from bench._process import cpu_seconds, wait_until_idle
 from tests import factories
 from tests.support.server import (
     LOOPBACK,
@@ -135,36 +136,14 @@ def _start(command: list[str], env: Mapping[str, str], log_dir: Path) -> Running
     return server
 
 
-def _wait_until_idle(pid: int, *, window_s: float = 0.5, timeout_s: float = 120.0) -> None:
-    """Wait until the server has finished starting up: its CPU stays near zero for a window.
-
-    ``hcbench serve`` imports the statistics stack in a thread beside startup (several CPU
-    seconds); measured too early, that import lands on the first runs (c=1) as CPU per
-    submission and as latency.
-    """
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        before = _cpu_seconds(pid)
-        time.sleep(window_s)
-        if _cpu_seconds(pid) - before < 0.05 * window_s:
-            return
-    raise AssertionError(f"server {pid} still busy after {timeout_s} s")
-
-
 @contextlib.contextmanager
 def _serving(command: list[str], env: Mapping[str, str], log_dir: Path) -> Iterator[RunningServer]:
     server = _start(command, env, log_dir)
     try:
-        _wait_until_idle(server.process.pid)
+        wait_until_idle(server.process.pid)
         yield server
     finally:
         stop_server(server)
-
-
-def _cpu_seconds(pid: int) -> float:
-    """User + system CPU of a process so far (all its threads), from /proc."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # --- the load --------------------------------------------------------------------------------
@@ -217,11 +196,11 @@ async def _load(
                 else:
                     acknowledged.append(client_id)
 
-    cpu_before = _cpu_seconds(server.process.pid)
+    cpu_before = cpu_seconds(server.process.pid)
     started = time.perf_counter()
     await asyncio.gather(*(tablet() for _ in range(concurrency)))
     elapsed = time.perf_counter() - started
-    cpu = _cpu_seconds(server.process.pid) - cpu_before
+    cpu = cpu_seconds(server.process.pid) - cpu_before
     latencies.sort()
     return {
         "concurrency": concurrency,
