@@ -644,31 +644,15 @@ def _tablet_view(entry: _Visit, instrument_keys: list[str]) -> dict[str, Any]:
     """What the visit's tablet shows, in the words of the console (tablets.tablet_status)."""
     visit = entry.visit
     paired = [d for d in entry.devices if d.has_token and d.unpaired_at is None]
-    seen = [d.last_seen_at for d in paired if d.last_seen_at]
-
-    def tablet(
-        screen: str, showing: str, answered: int | None = None, total: int | None = None
-    ) -> dict[str, Any]:
-        return {
-            "paired": bool(paired),
-            "devices": len(paired),
-            "screen": screen,
-            "showing": showing,
-            "answered": answered,
-            "total": total,
-            "held": len(entry.held),
-            "last_seen_at": max(seen) if seen else None,
-        }
-
     if not paired:
-        return tablet("none", "No tablet paired.")
+        return _tablet(entry, paired, "none", "No tablet paired.")
     if visit.status in ENDED_VISIT_STATES:
         completed = visit.status == SessionStatus.completed
         why = "the visit is complete" if completed else "the visit was aborted"
-        return tablet("done", f"“All done” screen: {why}.")
+        return _tablet(entry, paired, "done", f"“All done” screen: {why}.")
     due = next((b for b in entry.blocks if b.status == BlockStatus.awaiting_questionnaire), None)
     if due is None:
-        return tablet("waiting", "Waiting screen")
+        return _tablet(entry, paired, "waiting", "Waiting screen")
     key = next((k for k in instrument_keys if (due.id, k) not in entry.answered), None)
     # Every instrument answered but the block not yet completed: shown as no answer yet, as
     # the console says it.
@@ -685,4 +669,25 @@ def _tablet_view(entry: _Visit, instrument_keys: list[str]) -> dict[str, Any]:
             f"All {total} answered; submission not received yet "
             "(a tablet offline sends it when its connection is back)"
         )
-    return tablet("questionnaire", showing, answered, total or None)
+    return _tablet(entry, paired, "questionnaire", showing, answered, total or None)
+
+
+def _tablet(
+    entry: _Visit,
+    paired: list[sa.Row[Any]],
+    screen: str,
+    showing: str,
+    answered: int | None = None,
+    total: int | None = None,
+) -> dict[str, Any]:
+    seen = [d.last_seen_at for d in paired if d.last_seen_at]
+    return {
+        "paired": bool(paired),
+        "devices": len(paired),
+        "screen": screen,
+        "showing": showing,
+        "answered": answered,
+        "total": total,
+        "held": len(entry.held),
+        "last_seen_at": max(seen) if seen else None,
+    }

@@ -6,6 +6,8 @@ from datetime import datetime
 
 from fastapi.testclient import TestClient
 
+from app.routes.monitor import StudyMonitor
+
 
 def test_the_monitor_follows_a_visit_through_the_api(
     client: TestClient, experimenter_headers: dict[str, str], viewer_headers: dict[str, str]
@@ -28,6 +30,8 @@ def test_the_monitor_follows_a_visit_through_the_api(
     assert answer.status_code == 200
     body = answer.json()
     datetime.fromisoformat(body["server_time"])
+    # Encoded without building the models, the body is still exactly the response model's JSON.
+    assert StudyMonitor.model_validate_json(answer.content).model_dump_json() == answer.text
     rows = {row["participant"]: row for row in body["rows"]}
     assert [row["session_id"] for row in body["rows"]] == [first["id"], second["id"]]
 

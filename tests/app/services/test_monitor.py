@@ -7,12 +7,14 @@ from datetime import datetime, timedelta
 
 import pytest
 import sqlalchemy as sa
+from pydantic import TypeAdapter
+from pydantic_core import to_json
 from sqlmodel import Session
 
 from app.models import BlockStatus, Condition, Study, StudySession, Trial, TrialStatus
-from app.models.questionnaire import DraftSave
+from app.models.questionnaire import DraftSave, HeldItem, HeldReport
 from app.services import questionnaires, sessions as svc, tablets
-from app.services.monitor import MonitorRow, study_monitor
+from app.services.monitor import MonitorRow, monitor_rows as row_dicts, study_monitor
 from app.services.robots import record_presence
 from hcbench_wire.clock import utcnow
 from tests import factories
@@ -250,3 +252,85 @@ def test_the_same_few_queries_for_1_or_30_visits(db: Session, statements: list[s
     assert len(study_monitor(db, study, now=utcnow(), offline_after_s=10)) == 30
     assert queries() == one
     assert one <= 16
+
+
+def test_the_api_encoding_of_the_rows_is_the_models_json(db: Session) -> None:
+    """The API encodes the plain dicts of :func:`app.services.monitor.monitor_rows`, building
+    no models: the same bytes as the validated models', for visits in every state shown."""
+    study = factories.make_study(db)
+    (participant,) = factories.enrol(db, study)
+    svc.create_session(db, study=study, participant=participant, actor=None)  # planned
+    factories.started_visit(db, study)  # in its baselines
+    aborted = factories.started_visit(db, study)
+    run_baselines(db, study, aborted)
+    svc.start_trial(db, study=study, trial=next_trial(db, aborted), actor=None)
+    svc.abort_session(db, study=study, visit=aborted, reason="fire alarm", actor=None)
+    due = factories.visit_awaiting_questionnaire(db, study)
+    device, _token = tablets.pair_device(
+        db,
+        code=tablets.create_pairing(db, visit=due, public_url="http://10.0.0.2", actor=None).code,
+    )
+    shown = questionnaires.tablet_state(db, study=study, visit=due)["questionnaire"]
+    items = shown["instrument"]["items"][:3]
+    questionnaires.save_draft(
+        db,
+        study=study,
+        visit=due,
+        block_id=shown["block_id"],
+        instrument_id="rosas",
+        draft_in=DraftSave(client_id=shown["client_id"], answers={item["id"]: 2 for item in items}),
+    )
+    tablets.report_held(
+        db,
+        device=device,
+        report=HeldReport(
+            items=[
+                HeldItem(
+                    kind="submission",
+                    session_id=due.id,
+                    block_id=shown["block_id"],
+                    instrument="rosas",
+                    client_id=shown["client_id"],
+                    answered=18,
+                    total=18,
+                )
+            ]
+        ),
+    )
+    unpaired = factories.visit_awaiting_questionnaire(db, study)
+    tablets.pair_device(
+        db,
+        code=tablets.create_pairing(
+            db, visit=unpaired, public_url="http://10.0.0.2", actor=None
+        ).code,
+    )
+    tablets.unpair_session(db, visit=unpaired, actor=None)
+    completed = factories.started_visit(db, study)
+    run_baselines(db, study, completed)
+    for block in svc.session_blocks(db, completed):
+        for _ in range(2):
+            trial = next_trial(db, completed)
+            svc.start_trial(db, study=study, trial=trial, actor=None)
+            svc.stop_trial(db, study=study, trial=trial, actor=None)
+        db.refresh(block)
+        svc.override_block(db, study=study, block=block, reason="paper", actor=None)
+    running = factories.started_visit(db, study)
+    run_baselines(db, study, running)
+    svc.start_trial(db, study=study, trial=next_trial(db, running), actor=None)
+    now = utcnow() + timedelta(seconds=7.25)
+    record_presence(db, {"robot-1": (now - timedelta(seconds=3), "alive")})
+
+    rows = row_dicts(db, study, now=now, offline_after_s=OFFLINE_AFTER_S)
+    models = study_monitor(db, study, now=now, offline_after_s=OFFLINE_AFTER_S)
+
+    assert len(rows) == len(models) == 7
+    assert to_json(rows) == TypeAdapter(list[MonitorRow]).dump_json(models)
+    # Every field of every model, none more, in the models' order.
+    assert [list(row) for row in rows] == [list(MonitorRow.model_fields)] * 7
+    by_visit = {model.session_id: model for model in models}
+    assert by_visit[due.id].tablet.held == 1 and by_visit[due.id].tablet.answered == 3
+    assert by_visit[running.id].trial is not None
+    assert by_visit[running.id].trial.status == "running"
+    assert by_visit[running.id].time_in_block_s is not None
+    assert by_visit[unpaired.id].tablet.paired is False
+    assert {model.status for model in models} == {"planned", "in_progress", "aborted", "completed"}
