@@ -29,7 +29,8 @@ models (:func:`app.services.frame_writer.write_synthetic_study`; not timed). The
   a change, the process's CPU (the whole view, as the background refresh computes it);
 * ``page s``: in Debian's Chromium (when installed), a real ``hcbench serve`` process, from
   navigation start until the page has drawn every table and chart: ``first`` is the first
-  load after the server started (it computes the view), ``again`` the median of 3 more;
+  load after the server started and went idle, in a new browser (the cold load: the view
+  computed, plotly.js fetched), ``again`` the median of 3 more;
 * ``live s``: with the page open, a participant is withdrawn through the API (in the page, as
   the experimenter would); the time until the page has redrawn itself from the event stream
   with the new numbers (event, debounce, the server computing the new view in the
@@ -68,6 +69,7 @@ from app.services.questionnaires import correct_answer
 from app.services.results import ResultFilters, compute_results_view, results_view
 from app.services.studies import create_study, get_study
 from app.services.users import create_user
+from bench._process import wait_until_idle
 from tests.support.server import running_server, server_env
 
 CHROMIUM = "/usr/bin/chromium"
@@ -245,6 +247,9 @@ def _page_s(
         input=PASSWORD, env=env, check=True, capture_output=True, text=True,
     )  # fmt: skip
     with running_server(env, data_dir) as server, sync_playwright() as playwright:
+        # A cold load: a new browser (empty cache) and nothing computed, but a server done
+        # starting (its warm-up thread imports the statistics stack: seconds of CPU).
+        wait_until_idle(server.process.pid)
         browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         page = browser.new_context(viewport={"width": 1920, "height": 1080}).new_page()
         page.goto(f"{server.base_url}/login")

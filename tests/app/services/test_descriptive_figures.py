@@ -7,21 +7,14 @@ import copy
 import pytest
 
 from analysis.figures import study_figures
-from analysis.statistics import study_statistics
 from analysis.synthetic import synthetic_study
 from app.services.results import FIGURE_CACHE, descriptive_figures, plain_json
+from tests.analysis.factories import statistics_of
 
 
 @pytest.fixture(scope="module")
 def statistics() -> dict:
-    study = synthetic_study(8, seed=5)
-    return study_statistics(
-        study.answers,
-        study.responses,
-        study.trials,
-        study.participants,
-        instrument_factors=study.instrument_factors,
-    )
+    return statistics_of(synthetic_study(8, seed=5))
 
 
 def _drawn_now(statistics: dict) -> dict:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from datetime import datetime, timedelta
+from typing import Any
 
 import pytest
 import sqlalchemy as sa
@@ -166,16 +167,7 @@ def test_a_questionnaire_due_on_a_paired_tablet_says_what_it_shows(db: Session) 
     assert (row.trial.status, row.trial.position, row.trial.trials_done) == ("planned", 4, 4)
 
     # The tablet shows the questionnaire (its draft is made) and three answers are tapped.
-    shown = questionnaires.tablet_state(db, study=study, visit=visit)["questionnaire"]
-    items = shown["instrument"]["items"][:3]
-    questionnaires.save_draft(
-        db,
-        study=study,
-        visit=visit,
-        block_id=shown["block_id"],
-        instrument_id="rosas",
-        draft_in=DraftSave(client_id=shown["client_id"], answers={item["id"]: 4 for item in items}),
-    )
+    _tap_three_answers(db, study, visit, value=4)
     row = monitor_rows(db, study)[visit.id]
     assert (row.tablet.answered, row.tablet.total) == (3, 18)
     assert row.tablet.showing == "Answering 3/18"
@@ -270,16 +262,7 @@ def test_the_api_encoding_of_the_rows_is_the_models_json(db: Session) -> None:
         db,
         code=tablets.create_pairing(db, visit=due, public_url="http://10.0.0.2", actor=None).code,
     )
-    shown = questionnaires.tablet_state(db, study=study, visit=due)["questionnaire"]
-    items = shown["instrument"]["items"][:3]
-    questionnaires.save_draft(
-        db,
-        study=study,
-        visit=due,
-        block_id=shown["block_id"],
-        instrument_id="rosas",
-        draft_in=DraftSave(client_id=shown["client_id"], answers={item["id"]: 2 for item in items}),
-    )
+    shown = _tap_three_answers(db, study, due, value=2)
     tablets.report_held(
         db,
         device=device,
@@ -334,3 +317,23 @@ def test_the_api_encoding_of_the_rows_is_the_models_json(db: Session) -> None:
     assert by_visit[running.id].time_in_block_s is not None
     assert by_visit[unpaired.id].tablet.paired is False
     assert {model.status for model in models} == {"planned", "in_progress", "aborted", "completed"}
+
+
+def _tap_three_answers(
+    db: Session, study: Study, visit: StudySession, *, value: int
+) -> dict[str, Any]:
+    """The tablet shows the due questionnaire (its draft is made) and three answers are
+    tapped; what the tablet was shown."""
+    shown = questionnaires.tablet_state(db, study=study, visit=visit)["questionnaire"]
+    items = shown["instrument"]["items"][:3]
+    questionnaires.save_draft(
+        db,
+        study=study,
+        visit=visit,
+        block_id=shown["block_id"],
+        instrument_id="rosas",
+        draft_in=DraftSave(
+            client_id=shown["client_id"], answers={item["id"]: value for item in items}
+        ),
+    )
+    return shown
