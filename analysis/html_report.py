@@ -21,13 +21,13 @@ import json
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from functools import cache
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import plotly.graph_objects as go
 
+from analysis import PLOTLY_BUNDLE
 from analysis._format import display_name, integer, number, p_value
 from analysis.figures import study_figures
 from analysis.statistics import STATISTICS_SCHEMA
@@ -40,7 +40,6 @@ __all__ = [
     "to_html",
 ]
 
-PLOTLY_BUNDLE = Path(__file__).resolve().parent / "vendor" / "plotly-cartesian.min.js.gz"
 _FIGURE_CONFIG = {"displaylogo": False, "responsive": True}
 # Unpacks the embedded plotly.js, runs it, then draws every figure from its JSON.
 _PLOTLY_LOADER = """

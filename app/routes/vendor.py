@@ -1,21 +1,24 @@
 """Third-party browser assets, served from their Python packages so pages work offline.
 
 Labs often run the study laptop without internet, and a CDN would also leak page views off
-the machine. plotly.js ships inside the plotly wheel, so the version always matches the
-figures the server builds; Swagger UI (the API docs at /docs) ships inside the
+the machine. plotly.js's cartesian bundle lies in ``analysis/vendor/``, the same version as
+the plotly.js inside the plotly wheel (a test keeps them equal), so it reads the figures the
+server builds; Swagger UI (the API docs at /docs) ships inside the
 ``swagger-ui-bundle-v2`` wheel, whose ``swagger_ui_path`` is its documented way in.
 """
 
 from __future__ import annotations
 
+import gzip
 from functools import cache
 from importlib.metadata import version
 from pathlib import Path
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.responses import FileResponse, HTMLResponse, Response
 
+from analysis import PLOTLY_BUNDLE
 from app.errors import NotFound
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
@@ -30,22 +33,27 @@ SWAGGER_UI_FILES = {
 }
 
 
-@cache
-def plotly_js_path() -> Path:
-    import plotly  # heavy: only when a page first asks for it
-
-    return Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
-
-
-@router.get("/vendor/plotly.min.js")
-def plotly_js() -> FileResponse:
+@router.get("/vendor/plotly-cartesian.min.js")
+def plotly_cartesian_js(request: Request) -> Response:
+    """plotly.js's cartesian bundle for the live pages: 1.5 MB of script for the browser to
+    compile instead of the full bundle's 4.8 MB (a second of a cold page load), sent as the
+    gzip file it is stored as (0.5 MB) to every browser that accepts gzip."""
     from plotly import __version__
 
-    return FileResponse(
-        plotly_js_path(),
-        media_type="text/javascript",
-        headers={**CACHE_A_DAY, "X-Plotly-Version": __version__},
-    )
+    headers = {**CACHE_A_DAY, "X-Plotly-Version": __version__, "Vary": "Accept-Encoding"}
+    if "gzip" in request.headers.get("accept-encoding", "").lower():
+        return Response(
+            _plotly_cartesian(gzipped=True),
+            media_type="text/javascript",
+            headers={**headers, "Content-Encoding": "gzip"},
+        )
+    return Response(_plotly_cartesian(gzipped=False), media_type="text/javascript", headers=headers)
+
+
+@cache
+def _plotly_cartesian(*, gzipped: bool) -> bytes:
+    packed = PLOTLY_BUNDLE.read_bytes()
+    return packed if gzipped else gzip.decompress(packed)
 
 
 @cache

@@ -70,6 +70,14 @@
     Plotly.react(node, figure.data, layout, PLOT_CONFIG);
   }
 
+  // plotly.js is deferred: the first numbers are asked for at once, so that the server
+  // computes them while the browser compiles plotly.js; drawing waits for both.
+  const plotlyScript = document.getElementById("plotly-js");
+  const plotlyReady = window.Plotly || !plotlyScript ? Promise.resolve() : new Promise((resolve) => {
+    plotlyScript.addEventListener("load", resolve, { once: true });
+    plotlyScript.addEventListener("error", resolve, { once: true });  // drawing then says why
+  });
+
   let shown = null;  // the view on screen
 
   function render(view, asked) {
@@ -110,6 +118,7 @@
     params.set("allow_stale", "true");
     try {
       const view = await api("GET", `${base}/results?${params}`);
+      await plotlyReady;
       render(view, asked);
       // The previous numbers (or, after a change, the new descriptives over the previous
       // tests), shown at once; the rest is being computed: ask again.

@@ -151,7 +151,7 @@ POLICY: dict[tuple[str, str], frozenset[str]] = {
     ("GET", "/studies/{slug}/monitor"): VIEWER,
     ("GET", "/api/studies/{slug}/monitor"): VIEWER,
     # plotly.js, from the plotly package: a static asset like /static.
-    ("GET", "/vendor/plotly.min.js"): PUBLIC,
+    ("GET", "/vendor/plotly-cartesian.min.js"): PUBLIC,
     # Swagger UI's script and styles for /docs, from the swagger-ui-bundle-v2 package.
     ("GET", "/vendor/swagger-ui/{name}"): PUBLIC,
     ("GET", "/account"): SIGNED_IN,

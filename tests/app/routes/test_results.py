@@ -88,7 +88,7 @@ def test_pages_link_results_and_show_open_quality_flags(
     login_with_form(client, "vera", factories.DEFAULT_PASSWORD)
     page = client.get("/studies/demo/results")
     assert page.status_code == 200
-    assert 'data-slug="demo"' in page.text and "/vendor/plotly.min.js?v=" in page.text
+    assert 'data-slug="demo"' in page.text and "/vendor/plotly-cartesian.min.js?v=" in page.text
     assert '<option value="perpendicular">' in page.text
     studies = client.get("/").text
     flags = client.get("/api/studies/demo/statistics").json()["quality"]["flags"]
@@ -98,14 +98,23 @@ def test_pages_link_results_and_show_open_quality_flags(
     assert 'href="/studies/demo/results"' in overview and 'data-testid="robots"' in overview
 
 
-def test_plotly_js_comes_from_the_installed_package(client: TestClient) -> None:
-    import plotly
+def test_plotly_js_is_the_cartesian_bundle_of_the_installed_version(client: TestClient) -> None:
+    import gzip
 
-    response = client.get("/vendor/plotly.min.js")
+    import plotly
+    from plotly.offline import get_plotlyjs_version
+
+    response = client.get("/vendor/plotly-cartesian.min.js")  # httpx accepts gzip
     assert response.status_code == 200
     assert response.headers["content-type"].startswith("text/javascript")
+    assert response.headers["content-encoding"] == "gzip"
     assert response.headers["x-plotly-version"] == plotly.__version__
-    assert response.content.startswith(b"/**") and b"plotly.js" in response.content[:400]
+    script = response.content  # decoded by the client
+    assert f"plotly.js (cartesian - minified) v{get_plotlyjs_version()}".encode() in script[:400]
+    # A client that takes no gzip gets the same script, uncompressed.
+    plain = client.get("/vendor/plotly-cartesian.min.js", headers={"Accept-Encoding": "identity"})
+    assert "content-encoding" not in plain.headers and plain.content == script
+    assert len(gzip.compress(script)) < len(script) / 2
 
 
 def test_the_view_is_computed_once_per_version_of_the_data(
