@@ -18,6 +18,10 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 STUDY = "bags"
 PASSWORD = "experimenter password 1"
 LIVE_TIMEOUT_MS = 15_000
+#: Reading the first bag of a server process imports rosbags and the metrics stack there and
+#: decodes every message: a few seconds on a quiet machine, past 15 s on a busy 2-core one
+#: (a clean-clone run failed there once while the rest of the suite ran beside it).
+BAG_READ_TIMEOUT_MS = 90_000
 
 
 def stopped_robot_trial(api: httpx.Client) -> tuple[int, int]:
@@ -71,7 +75,7 @@ def test_an_experimenter_uploads_a_bag_and_sees_its_metrics(page, live_server) -
     )
     page.wait_for_function(
         "document.getElementById('rosbag-message').textContent.includes('stored as summary')",
-        timeout=LIVE_TIMEOUT_MS,
+        timeout=BAG_READ_TIMEOUT_MS,
     )
     text = result.inner_text()
     # The bag is stamped in 2023, the trial ran now: the whole bag is taken, and it says so.
