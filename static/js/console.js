@@ -328,6 +328,9 @@
   async function uploadBag(trialId, file) {
     const box = $("rosbag-result");
     const message = $("rosbag-message");
+    // Busy until the plan is drawn again below: that redraw replaces every bag chooser, so a
+    // file chosen before it ends would land on a chooser no longer on the page.
+    box.dataset.busy = "true";
     box.hidden = false;
     box.classList.remove("error");
     message.textContent = `Reading ${file.name} for trial ${trialId}…`;
@@ -356,6 +359,7 @@
       message.textContent = `ROS bag refused: ${error.message}`;
     }
     await refresh();
+    delete box.dataset.busy;
   }
   $("plan").addEventListener("change", (event) => {
     const input = event.target.closest("input[data-rosbag]");

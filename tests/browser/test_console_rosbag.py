@@ -19,8 +19,7 @@ STUDY = "bags"
 PASSWORD = "experimenter password 1"
 LIVE_TIMEOUT_MS = 15_000
 #: Reading the first bag of a server process imports rosbags and the metrics stack there and
-#: decodes every message: a few seconds on a quiet machine, past 15 s on a busy 2-core one
-#: (a clean-clone run failed there once while the rest of the suite ran beside it).
+#: decodes every message: 2-8 s here, more on a busy 2-core machine.
 BAG_READ_TIMEOUT_MS = 90_000
 
 
@@ -63,8 +62,11 @@ def test_an_experimenter_uploads_a_bag_and_sees_its_metrics(page, live_server) -
 
     result = page.get_by_test_id("rosbag-result")
     chooser.set_input_files({"name": "notes.txt", "mimeType": "text/plain", "buffer": b"not a bag"})
+    # Refused, and the plan drawn again (that redraw replaces the choosers: a file chosen on
+    # the old one before it ends is lost, which on a busy machine this test once did).
     page.wait_for_function(
-        "document.getElementById('rosbag-message').textContent.startsWith('ROS bag refused')",
+        "document.getElementById('rosbag-message').textContent.startsWith('ROS bag refused')"
+        " && !document.getElementById('rosbag-result').dataset.busy",
         timeout=LIVE_TIMEOUT_MS,
     )
     assert "neither a zip nor an MCAP file" in result.inner_text()
@@ -74,9 +76,10 @@ def test_an_experimenter_uploads_a_bag_and_sees_its_metrics(page, live_server) -
         {"name": "run.zip", "mimeType": "application/zip", "buffer": recorded_run().zip_bytes}
     )
     page.wait_for_function(
-        "document.getElementById('rosbag-message').textContent.includes('stored as summary')",
+        "!document.getElementById('rosbag-result').dataset.busy",
         timeout=BAG_READ_TIMEOUT_MS,
     )
+    assert "stored as summary" in page.locator("#rosbag-message").inner_text()
     text = result.inner_text()
     # The bag is stamped in 2023, the trial ran now: the whole bag is taken, and it says so.
     assert f"on trial {trial_id}" in text and "the whole bag was taken" in text
