@@ -185,15 +185,7 @@ def test_aborted_and_completed_visits(db: Session) -> None:
     svc.start_trial(db, study=study, trial=next_trial(db, aborted), actor=None)
     svc.abort_session(db, study=study, visit=aborted, reason="fire alarm", actor=None)
 
-    completed = factories.started_visit(db, study)
-    run_baselines(db, study, completed)
-    for block in svc.session_blocks(db, completed):
-        for _ in range(2):
-            trial = next_trial(db, completed)
-            svc.start_trial(db, study=study, trial=trial, actor=None)
-            svc.stop_trial(db, study=study, trial=trial, actor=None)
-        db.refresh(block)
-        svc.override_block(db, study=study, block=block, reason="paper", actor=None)
+    completed = _completed_visit(db, study)
 
     rows = monitor_rows(db, study)
     stopped, done = rows[aborted.id], rows[completed.id]
@@ -288,15 +280,7 @@ def test_the_api_encoding_of_the_rows_is_the_models_json(db: Session) -> None:
         ).code,
     )
     tablets.unpair_session(db, visit=unpaired, actor=None)
-    completed = factories.started_visit(db, study)
-    run_baselines(db, study, completed)
-    for block in svc.session_blocks(db, completed):
-        for _ in range(2):
-            trial = next_trial(db, completed)
-            svc.start_trial(db, study=study, trial=trial, actor=None)
-            svc.stop_trial(db, study=study, trial=trial, actor=None)
-        db.refresh(block)
-        svc.override_block(db, study=study, block=block, reason="paper", actor=None)
+    _completed_visit(db, study)
     running = factories.started_visit(db, study)
     run_baselines(db, study, running)
     svc.start_trial(db, study=study, trial=next_trial(db, running), actor=None)
@@ -337,3 +321,18 @@ def _tap_three_answers(
         ),
     )
     return shown
+
+
+def _completed_visit(db: Session, study: Study) -> StudySession:
+    """A visit run to its end: baselines, every block's two trials, each block's questionnaire
+    overridden (answered on paper)."""
+    completed = factories.started_visit(db, study)
+    run_baselines(db, study, completed)
+    for block in svc.session_blocks(db, completed):
+        for _ in range(2):
+            trial = next_trial(db, completed)
+            svc.start_trial(db, study=study, trial=trial, actor=None)
+            svc.stop_trial(db, study=study, trial=trial, actor=None)
+        db.refresh(block)
+        svc.override_block(db, study=study, block=block, reason="paper", actor=None)
+    return completed
