@@ -6,6 +6,14 @@ server can embed the figure as JSON and a notebook can call ``fig.show()``.
 :func:`study_figures` draws them all from the statistics document
 (:func:`analysis.statistics.study_statistics`): the report's figures and the live page's.
 
+Each figure is first written as the plain dict plotly's own validation would turn it into
+(what ``Figure.to_dict()`` gives: titles as ``{"text": ...}``, the colour scale spelled out,
+the template's contents, subplot axes and titles laid out by :func:`plotly.subplots.make_subplots`),
+and only then wrapped in a ``Figure``. The live results page takes the dicts as they are
+(``study_figures(..., as_dicts=True)``): plotly's validation and template copies cost it about
+0.2 s of CPU for the study's four figures, to give the same JSON. A test checks that
+validating each dict changes nothing.
+
 Colours are fixed per condition code (:data:`CONDITION_COLORS`), so SNL has the same colour in
 every figure of every study, whichever conditions a figure happens to contain. Conditions and
 factors use disjoint colours from the Okabe–Ito palette, which stays distinguishable with the
@@ -15,8 +23,11 @@ alone.
 
 from __future__ import annotations
 
+import copy
+import json
 from collections.abc import Hashable, Mapping, Sequence
-from typing import Any
+from functools import cache
+from typing import Any, Literal, overload
 
 import numpy as np
 import pandas as pd
@@ -73,6 +84,53 @@ FACTOR_COLORS: dict[str, str] = {
 }
 _FACTOR_PATTERNS: dict[str, str] = {"warmth": "", "competence": "/", "discomfort": "x"}
 _OUTLINE = "#333333"
+_TEMPLATE = "plotly_white"
+_HEATMAP_COLORSCALE = "RdBu_r"
+
+FigureDict = dict[str, Any]
+"""A figure as plotly validates it: ``{"data": [trace, ...], "layout": {...}}``."""
+
+
+@cache
+def _template_json() -> str:
+    """The contents of :data:`_TEMPLATE`, as a figure's ``layout.template`` holds them; as
+    JSON, since parsing it again is a tenth of the cost of a deep copy."""
+    import plotly.io as pio
+
+    return json.dumps(pio.templates[_TEMPLATE].to_plotly_json())
+
+
+@cache
+def _colorscale(name: str) -> tuple[tuple[float, str], ...]:
+    """A named plotly colour scale spelled out, as validation stores it in a trace."""
+    from _plotly_utils.basevalidators import ColorscaleValidator
+
+    scale = ColorscaleValidator("colorscale", "heatmap").validate_coerce(name)
+    return tuple((float(at), str(color)) for at, color in scale)
+
+
+@cache
+def _subplot_layout(
+    rows: int, cols: int, titles: tuple[str, ...], vertical_spacing: float
+) -> dict[str, Any]:
+    """The axes (domains, anchors) and title annotations of a grid of subplots, as
+    :func:`plotly.subplots.make_subplots` lays them out (it alone knows its spacing rules)."""
+    from plotly.subplots import make_subplots
+
+    layout = make_subplots(
+        rows=rows, cols=cols, subplot_titles=list(titles), vertical_spacing=vertical_spacing
+    ).layout.to_plotly_json()
+    layout.pop("template", None)
+    return layout
+
+
+def _figure_dict(data: list[dict[str, Any]], layout: dict[str, Any]) -> FigureDict:
+    """A figure dict on the report's template (a copy: the caller may change it)."""
+    return {"data": data, "layout": {**layout, "template": json.loads(_template_json())}}
+
+
+def _title(text: str) -> dict[str, str]:
+    return {"text": text}
 
 
 def condition_order(codes: Sequence[Hashable] | pd.Series) -> list[Hashable]:
@@ -160,26 +218,28 @@ def _mean_se_bar(
     order: Sequence[Hashable],
     digits: int,
     **bar: Any,
-) -> go.Bar:
-    """A bar per condition of ``order``: the mean of ``measure``, its SE as error bar, n on hover.
+) -> dict[str, Any]:
+    """A bar trace per condition of ``order``: the mean of ``measure``, its SE as error bar, n
+    on hover.
 
-    ``bar`` (name, marker, ...) goes to :class:`plotly.graph_objects.Bar` as is; a condition
-    without a row of ``measure`` gets no bar.
+    ``bar`` (name, marker, ...) goes into the trace as is; a condition without a row of
+    ``measure`` gets no bar.
     """
     rows = descr[descr["metric"] == measure].set_index(by).reindex(order)
     se = rows["se"].to_numpy(dtype=float)
     n = rows["n"].to_numpy(dtype=float) if "n" in rows else np.full(len(order), np.nan)
-    return go.Bar(
-        x=[str(c) for c in order],
-        y=rows["mean"].to_numpy(dtype=float),
-        error_y={"type": "data", "array": se, "visible": True, "color": _OUTLINE},
-        customdata=np.column_stack([se, n]),
-        hovertemplate=(
+    return {
+        "type": "bar",
+        "x": [str(c) for c in order],
+        "y": rows["mean"].to_numpy(dtype=float),
+        "error_y": {"type": "data", "array": se, "visible": True, "color": _OUTLINE},
+        "customdata": np.column_stack([se, n]),
+        "hovertemplate": (
             f"{measure}<br>%{{x}}: %{{y:.{digits}f}} ± %{{customdata[0]:.{digits}f}} (SE)"
             "<br>n = %{customdata[1]}<extra></extra>"
         ),
         **bar,
-    )
+    }
 
 
 def factor_means_figure(
@@ -226,37 +286,49 @@ def factor_means_figure(
     >>> [t.name for t in fig.data], list(fig.data[0].x)
     (['Warmth', 'Competence'], ['TDP', 'HH'])
     """
+    return go.Figure(
+        _factor_means_dict(descr, factors=factors, condition_order=condition_order, by=by)
+    )
+
+
+def _factor_means_dict(
+    descr: pd.DataFrame,
+    *,
+    factors: Sequence[str],
+    condition_order: Sequence[Hashable] | None,
+    by: str,
+) -> FigureDict:
     require_columns(descr, ["metric", by, "mean", "se"], name="descr")
     missing = [f for f in factors if f not in set(descr["metric"])]
     if missing:
         raise ValueError(f"factor(s) not in descr['metric']: {missing}")
     order = _resolve_order(descr[by], condition_order)
-    fig = go.Figure()
-    for factor in factors:
-        fig.add_trace(
-            _mean_se_bar(
-                descr,
-                factor,
-                by=by,
-                order=order,
-                digits=2,
-                name=factor.capitalize(),
-                marker={
-                    "color": FACTOR_COLORS.get(factor.lower()),
-                    "line": {"color": _OUTLINE, "width": 1},
-                    "pattern": {"shape": _FACTOR_PATTERNS.get(factor.lower(), "")},
-                },
-            )
+    bars = [
+        _mean_se_bar(
+            descr,
+            factor,
+            by=by,
+            order=order,
+            digits=2,
+            name=factor.capitalize(),
+            marker={
+                "color": FACTOR_COLORS.get(factor.lower()),
+                "line": {"color": _OUTLINE, "width": 1},
+                "pattern": {"shape": _FACTOR_PATTERNS.get(factor.lower(), "")},
+            },
         )
-    fig.update_layout(
-        barmode="group",
-        template="plotly_white",
-        title="RoSAS factors per condition (mean ± SE)",
-        xaxis_title="Condition",
-        yaxis={"title": "Normalised score", "range": [0, 1]},
-        legend_title_text="Factor",
+        for factor in factors
+    ]
+    return _figure_dict(
+        bars,
+        {
+            "barmode": "group",
+            "title": _title("RoSAS factors per condition (mean ± SE)"),
+            "xaxis": {"title": _title("Condition")},
+            "yaxis": {"title": _title("Normalised score"), "range": [0, 1]},
+            "legend": {"title": _title("Factor")},
+        },
     )
-    return fig
 
 
 def metric_distribution_figure(
@@ -297,36 +369,46 @@ def metric_distribution_figure(
     >>> [(t.name, t.marker.color) for t in fig.data]
     [('SNL', '#0072B2'), ('TDP', '#009E73')]
     """
+    return go.Figure(
+        _metric_distribution_dict(trials, metric, by=by, condition_order=condition_order)
+    )
+
+
+def _metric_distribution_dict(
+    trials: pd.DataFrame, metric: str, *, by: str, condition_order: Sequence[Hashable] | None
+) -> FigureDict:
     require_columns(trials, [by, metric], name="trials")
     order = _resolve_order(trials[by], condition_order)
     values = trials[metric].astype("float64")
-    fig = go.Figure()
+    boxes = []
     for code in order:
         y = values[(trials[by] == code).to_numpy()].dropna().to_numpy()
         if y.size == 0:
             continue
         color = condition_color(code, order)
-        fig.add_trace(
-            go.Box(
-                name=str(code),
-                y=y,
-                boxpoints="all",
-                jitter=0.4,
-                pointpos=0,
-                marker={"color": color, "size": 6, "opacity": 0.7},
-                line={"color": color},
-                fillcolor="rgba(0,0,0,0)",
-                hovertemplate=f"{code}: %{{y:.3f}}<extra></extra>",
-            )
+        boxes.append(
+            {
+                "type": "box",
+                "name": str(code),
+                "y": y,
+                "boxpoints": "all",
+                "jitter": 0.4,
+                "pointpos": 0,
+                "marker": {"color": color, "size": 6, "opacity": 0.7},
+                "line": {"color": color},
+                "fillcolor": "rgba(0,0,0,0)",
+                "hovertemplate": f"{code}: %{{y:.3f}}<extra></extra>",
+            }
         )
-    fig.update_layout(
-        template="plotly_white",
-        title=f"{metric} per condition",
-        xaxis_title="Condition",
-        yaxis_title=metric,
-        showlegend=False,
+    return _figure_dict(
+        boxes,
+        {
+            "title": _title(f"{metric} per condition"),
+            "xaxis": {"title": _title("Condition")},
+            "yaxis": {"title": _title(metric)},
+            "showlegend": False,
+        },
     )
-    return fig
 
 
 def metric_means_figure(
@@ -381,41 +463,46 @@ def metric_means_figure(
     >>> [list(t.x) for t in fig.data]
     [['SNL', 'TDP'], ['SNL', 'TDP']]
     """
-    from plotly.subplots import make_subplots  # only this figure needs it
+    return go.Figure(
+        _metric_means_dict(
+            descr, metrics=metrics, condition_order=condition_order, by=by, columns=columns
+        )
+    )
 
+
+def _metric_means_dict(
+    descr: pd.DataFrame,
+    *,
+    metrics: Sequence[str],
+    condition_order: Sequence[Hashable] | None,
+    by: str,
+    columns: int,
+) -> FigureDict:
     require_columns(descr, ["metric", by, "mean", "se"], name="descr")
     if not metrics:
         raise ValueError("metrics must name at least one metric")
     order = _resolve_order(descr[by], condition_order)
     rows = -(-len(metrics) // columns)
-    fig = make_subplots(
-        rows=rows,
-        cols=min(columns, len(metrics)),
-        subplot_titles=list(metrics),
-        vertical_spacing=0.18 if rows > 1 else 0.1,
-    )
+    cols = min(columns, len(metrics))
+    layout = copy.deepcopy(_subplot_layout(rows, cols, tuple(metrics), 0.18 if rows > 1 else 0.1))
     colors = [condition_color(code, order) for code in order]
+    bars = []
     for index, metric in enumerate(metrics):
-        fig.add_trace(
-            _mean_se_bar(
-                descr,
-                metric,
-                by=by,
-                order=order,
-                digits=3,
-                name=metric,
-                marker={"color": colors, "line": {"color": _OUTLINE, "width": 1}},
-                showlegend=False,
-            ),
-            row=index // columns + 1,
-            col=index % columns + 1,
+        # make_subplots numbers its axes row by row (x, x2, x3, ...), as the panels go.
+        suffix = "" if index == 0 else str(index + 1)
+        bar = _mean_se_bar(
+            descr,
+            metric,
+            by=by,
+            order=order,
+            digits=3,
+            name=metric,
+            marker={"color": colors, "line": {"color": _OUTLINE, "width": 1}},
+            showlegend=False,
         )
-    fig.update_layout(
-        template="plotly_white",
-        title="Robot-centered metrics per condition (mean ± SE)",
-        bargap=0.25,
-    )
-    return fig
+        bars.append({**bar, "xaxis": f"x{suffix}", "yaxis": f"y{suffix}"})
+    layout.update(title=_title("Robot-centered metrics per condition (mean ± SE)"), bargap=0.25)
+    return _figure_dict(bars, layout)
 
 
 def correlation_heatmap(
@@ -455,38 +542,64 @@ def correlation_heatmap(
     >>> fig.data[0].z.tolist(), list(fig.data[0].x)
     ([[-0.7, 0.15]], ['R_haza', 'R_dist'])
     """
+    return go.Figure(
+        _correlation_heatmap_dict(corr_table, value=value, x_order=x_order, y_order=y_order)
+    )
+
+
+def _correlation_heatmap_dict(
+    corr_table: pd.DataFrame,
+    *,
+    value: str,
+    x_order: Sequence[str] | None,
+    y_order: Sequence[str] | None,
+) -> FigureDict:
     require_columns(corr_table, ["x", "y", value], name="corr_table")
     xs = list(x_order) if x_order is not None else list(dict.fromkeys(corr_table["x"]))
     ys = list(y_order) if y_order is not None else list(dict.fromkeys(corr_table["y"]))
     grid = corr_table.pivot_table(index="y", columns="x", values=value, aggfunc="first")
     z = grid.reindex(index=ys, columns=xs).to_numpy(dtype=float)
     text = [["" if np.isnan(v) else f"{v:.2f}" for v in row] for row in z]
-    fig = go.Figure(
-        go.Heatmap(
-            z=z,
-            x=xs,
-            y=ys,
-            zmin=-1,
-            zmax=1,
-            zmid=0,
-            colorscale="RdBu_r",
-            text=text,
-            texttemplate="%{text}",
-            hovertemplate="%{y} × %{x}: %{z:.3f}<extra></extra>",
-            colorbar={"title": {"text": value}},
-        )
+    heatmap = {
+        "type": "heatmap",
+        "z": z,
+        "x": xs,
+        "y": ys,
+        "zmin": -1,
+        "zmax": 1,
+        "zmid": 0,
+        "colorscale": [list(step) for step in _colorscale(_HEATMAP_COLORSCALE)],
+        "text": text,
+        "texttemplate": "%{text}",
+        "hovertemplate": "%{y} × %{x}: %{z:.3f}<extra></extra>",
+        "colorbar": {"title": _title(value)},
+    }
+    return _figure_dict(
+        [heatmap],
+        {
+            "title": _title(f"Correlation of robot-centered metrics with RoSAS factors ({value})"),
+            "yaxis": {"autorange": "reversed"},
+        },
     )
-    fig.update_layout(
-        template="plotly_white",
-        title=f"Correlation of robot-centered metrics with RoSAS factors ({value})",
-        yaxis={"autorange": "reversed"},
-    )
-    return fig
 
 
+@overload
 def study_figures(
-    statistics: Mapping[str, Any], *, trials: pd.DataFrame | None = None
-) -> dict[str, go.Figure]:
+    statistics: Mapping[str, Any],
+    *,
+    trials: pd.DataFrame | None = ...,
+    as_dicts: Literal[False] = ...,
+) -> dict[str, go.Figure]: ...
+@overload
+def study_figures(
+    statistics: Mapping[str, Any], *, trials: pd.DataFrame | None = ..., as_dicts: Literal[True]
+) -> dict[str, FigureDict]: ...
+def study_figures(
+    statistics: Mapping[str, Any],
+    *,
+    trials: pd.DataFrame | None = None,
+    as_dicts: bool = False,
+) -> dict[str, go.Figure] | dict[str, FigureDict]:
     """The report's plotly figures, built from the statistics document.
 
     Parameters
@@ -496,10 +609,14 @@ def study_figures(
     trials : pandas.DataFrame, optional
         The trials frame; adds one distribution figure per metric (the statistics hold
         summaries only, not every trial).
+    as_dicts : bool
+        Give each figure as the dict plotly's validation makes of it (``Figure.to_dict()``,
+        NumPy arrays included) without building a ``Figure``: the same figure at a fraction
+        of the CPU, for a server that only sends it on as JSON.
 
     Returns
     -------
-    dict of str to plotly.graph_objects.Figure
+    dict of str to plotly.graph_objects.Figure (or figure dict)
         In display order:
 
         * ``factor_means``: Fig. 3, normalised factor means ± SE per condition
@@ -513,7 +630,7 @@ def study_figures(
     """
     order = list(statistics["conditions"])
     factors = list(statistics["factors"])
-    out: dict[str, go.Figure] = {}
+    out: dict[str, FigureDict] = {}
     # A table row without a value (no data yet for that cell) draws nothing; a figure with no
     # value at all is left out, so the page can say "No data yet" instead of empty axes.
     table_2 = pd.DataFrame(statistics["table_2"])
@@ -525,13 +642,17 @@ def study_figures(
         )
         if not factor_rows.empty:
             shown = [f for f in factors if f in set(factor_rows["metric"])]
-            out["factor_means"] = factor_means_figure(
-                factor_rows, factors=shown, condition_order=order
+            out["factor_means"] = _factor_means_dict(
+                factor_rows, factors=shown, condition_order=order, by="condition"
             )
         metric_rows = table_2[table_2["group"] == "metric"]
         if not metric_rows.empty:
-            out["metric_means"] = metric_means_figure(
-                metric_rows, metrics=list(statistics["metrics"]), condition_order=order
+            out["metric_means"] = _metric_means_dict(
+                metric_rows,
+                metrics=list(statistics["metrics"]),
+                condition_order=order,
+                by="condition",
+                columns=3,
             )
     table_3 = pd.DataFrame(statistics["table_3"])
     if not table_3.empty:
@@ -539,7 +660,7 @@ def study_figures(
         for key, value in (("correlations_pearson", "pearson_r"), ("correlations_rm", "rm_r")):
             if table_3[value].isna().all():
                 continue
-            out[key] = correlation_heatmap(
+            out[key] = _correlation_heatmap_dict(
                 table_3.astype({value: float}),
                 value=value,
                 x_order=list(statistics["metrics"]),
@@ -549,7 +670,9 @@ def study_figures(
         completed = trials[trials["status"] == TRIAL_STATUS_COMPLETED]
         for metric in statistics["metrics"]:
             if metric in completed and completed[metric].notna().any():
-                out[f"distribution_{metric}"] = metric_distribution_figure(
-                    completed, metric, condition_order=order
+                out[f"distribution_{metric}"] = _metric_distribution_dict(
+                    completed, metric, by="condition", condition_order=order
                 )
-    return out
+    if as_dicts:
+        return out
+    return {name: go.Figure(figure) for name, figure in out.items()}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import getpass
+import logging
 import sys
 import threading
 from collections.abc import Callable, Sequence
@@ -311,8 +312,22 @@ def cmd_ros_import(args: argparse.Namespace, settings: Settings) -> int:
     return 0
 
 
-def _import_statistics() -> None:
+def _warm_up(settings: Settings) -> None:
+    """Import the statistics stack, then compute the results pages opened first."""
     import analysis.html_report  # noqa: F401  (the statistics, plotly and pingouin with it)
+    from app.db import make_engine
+    from app.services.results import warm_results_views
+
+    if settings.warm_results_views <= 0:
+        return
+    # An engine of its own: the app's is made in its lifespan, and this thread only reads.
+    engine = make_engine(settings.resolved_database_url)
+    try:
+        warmed = warm_results_views(engine, studies=settings.warm_results_views)
+    finally:
+        engine.dispose()
+    if warmed:
+        logging.getLogger("hcbench").info("results computed for %s", ", ".join(warmed))
 
 
 #: Seconds `hcbench serve` gives requests in flight to finish once asked to stop.
@@ -335,9 +350,10 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     # Said here too, before the first participant arrives: the console repeats it on pairing.
     warning = pairing_address_warning(settings.resolved_public_url)
     print(f"Tablets: {warning or 'open ' + settings.resolved_public_url + '/tablet'}", flush=True)
-    # The statistics stack (pandas, pingouin, plotly) takes a second or two to import; do it
-    # now, beside startup, rather than in the first results page a user opens.
-    threading.Thread(target=_import_statistics, name="warm-up", daemon=True).start()
+    # The statistics stack (pandas, pingouin, plotly) takes a second or two to import, and a
+    # study's results about as long to compute: do both now, beside startup, rather than in
+    # the first results page a user opens.
+    threading.Thread(target=_warm_up, args=(settings,), name="warm-up", daemon=True).start()
     uvicorn.run(
         create_app(settings),
         host=settings.host,

@@ -60,6 +60,12 @@ class Settings(BaseSettings):
     http_keep_alive_s: int = Field(
         default=5, ge=1, description="an idle keep-alive connection is closed after"
     )
+    warm_results_views: int = Field(
+        default=4,
+        ge=0,
+        description="results pages `hcbench serve` computes as it starts (the studies changed "
+        "last); 0 computes each on its first view",
+    )
 
     zenoh_enabled: bool = True
     zenoh_mode: Literal["peer", "client", "router"] = "peer"

@@ -29,8 +29,11 @@ models (:func:`app.services.frame_writer.write_synthetic_study`; not timed). The
   a change, the process's CPU (the whole view, as the background refresh computes it);
 * ``page s``: in Debian's Chromium (when installed), a real ``hcbench serve`` process, from
   navigation start until the page has drawn every table and chart: ``first`` is the first
-  load after the server started and went idle, in a new browser (the cold load: the view
-  computed, plotly.js fetched), ``again`` the median of 3 more;
+  load after the server started and went idle, in a new browser (the cold load: plotly.js
+  fetched and compiled, the view as the server has it after its start-up, which computes the
+  results of the studies changed last: ``HCBENCH_WARM_RESULTS_VIEWS``, default 4),
+  ``first unwarmed`` the same with that turned off (the view computed for this request),
+  ``again`` the median of 3 more;
 * ``live s``: with the page open, a participant is withdrawn through the API (in the page, as
   the experimenter would); the time until the page has redrawn itself from the event stream
   with the new numbers (event, debounce, the server computing the new view in the
@@ -135,7 +138,13 @@ def _one_size(n: int) -> dict[str, Any]:
             first_wall, first_cpu, full_cpu = _first_view_after_a_change(session, record)
             load_average = os.getloadavg()[0]
         engine.dispose()
-        first, again, live = _page_s(data_dir, url, str(study.participants["participant"].iloc[0]))
+        if Path(CHROMIUM).exists():
+            _create_bench_user(data_dir, url)
+        # Unwarmed first: the warmed server's live update withdraws a participant.
+        unwarmed, _, _ = _page_s(data_dir, url, None, warm_views=0)
+        first, again, live = _page_s(
+            data_dir, url, str(study.participants["participant"].iloc[0]), warm_views=4
+        )
     return {
         "participants": n,
         "answers": len(study.answers),
@@ -149,6 +158,7 @@ def _one_size(n: int) -> dict[str, Any]:
         "first_view_cpu_s": first_cpu,
         "full_cpu_s": full_cpu,
         "page_first_s": first,
+        "page_first_unwarmed_s": unwarmed,
         "page_s": again,
         "live_s": live,
         # The machine is shared: the 1-minute load average as the timings were taken.
@@ -233,22 +243,28 @@ def _interleaved_cpu_s(first: Any, second: Any, runs: int = 5) -> tuple[float, f
     return round(statistics.median(times[0]), 3), round(statistics.median(times[1]), 3)
 
 
+def _create_bench_user(data_dir: Path, url: str) -> None:
+    subprocess.run(
+        [sys.executable, "-m", "app.cli", "create-user", "bench", "--role", "experimenter",
+         "--password-stdin"],
+        input=PASSWORD, env=server_env(data_dir, url), check=True, capture_output=True,
+        text=True,
+    )  # fmt: skip
+
+
 def _page_s(
-    data_dir: Path, url: str, withdrawn: str
+    data_dir: Path, url: str, withdrawn: str | None, *, warm_views: int
 ) -> tuple[float | None, float | None, float | None]:
+    """The cold load, the median of 3 more, and (when ``withdrawn`` names a participant) the
+    live update after withdrawing them."""
     if not Path(CHROMIUM).exists():
         return None, None, None
     from playwright.sync_api import sync_playwright
 
-    env = server_env(data_dir, url)
-    subprocess.run(
-        [sys.executable, "-m", "app.cli", "create-user", "bench", "--role", "experimenter",
-         "--password-stdin"],
-        input=PASSWORD, env=env, check=True, capture_output=True, text=True,
-    )  # fmt: skip
+    env = server_env(data_dir, url, HCBENCH_WARM_RESULTS_VIEWS=str(warm_views))
     with running_server(env, data_dir) as server, sync_playwright() as playwright:
-        # A cold load: a new browser (empty cache) and nothing computed, but a server done
-        # starting (its warm-up thread imports the statistics stack: seconds of CPU).
+        # A cold load: a new browser (empty cache) and a server done starting (its warm-up
+        # thread imports the statistics stack and, unless turned off, computes the view).
         wait_until_idle(server.process.pid)
         browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         page = browser.new_context(viewport={"width": 1920, "height": 1080}).new_page()
@@ -263,6 +279,9 @@ def _page_s(
             page.goto(f"{server.base_url}/studies/{SLUG}/results")
             page.wait_for_function(DRAWN, timeout=120_000)
             times.append(time.perf_counter() - started)
+        if withdrawn is None:
+            browser.close()
+            return round(times[0], 3), round(statistics.median(times[1:]), 3), None
         page.wait_for_selector("#live-indicator.on")
         updates = int(page.get_by_test_id("results").get_attribute("data-updates"))
         started = time.perf_counter()
@@ -286,14 +305,19 @@ def report(result: dict[str, Any]) -> list[str]:
     lines = [
         "| participants | answers | trials | statistics s | compute s | load stored CPU s "
         "| load raw CPU s | cached s | first view s | first view CPU s | full CPU s "
-        "| page first s | page s (Chromium) | live s | load avg |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| page first s | page first unwarmed s | page s (Chromium) | live s | load avg |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in result["sizes"]:
-        first, again, live = (
-            ("not run (no Chromium)",) * 3
+        first, unwarmed, again, live = (
+            ("not run (no Chromium)",) * 4
             if row["page_s"] is None
-            else (f"{row['page_first_s']:.3f}", f"{row['page_s']:.3f}", f"{row['live_s']:.3f}")
+            else (
+                f"{row['page_first_s']:.3f}",
+                f"{row['page_first_unwarmed_s']:.3f}",
+                f"{row['page_s']:.3f}",
+                f"{row['live_s']:.3f}",
+            )
         )
         lines.append(
             f"| {row['participants']:,} | {row['answers']:,} | {row['trials']:,} "
@@ -301,7 +325,7 @@ def report(result: dict[str, Any]) -> list[str]:
             f"| {row['load_stored_s']:.3f} | {row['load_raw_s']:.3f} | {row['cached_s']:.4f} "
             f"| {row['first_view_s']:.3f} | {row['first_view_cpu_s']:.3f} "
             f"| {row['full_cpu_s']:.3f} "
-            f"| {first} | {again} | {live} | {row['load_average']:.1f} |"
+            f"| {first} | {unwarmed} | {again} | {live} | {row['load_average']:.1f} |"
         )
     small, large = result["sizes"][0], result["sizes"][-1]
     lines.append(
@@ -326,7 +350,9 @@ def report(result: dict[str, Any]) -> list[str]:
         verdict = "meets" if small["page_first_s"] <= TARGET_COLD_PAGE_S else "MISSES"
         lines.append(
             f"cold page at {small['participants']} participants: {small['page_first_s']:.2f} s "
-            f"({verdict} the <= {TARGET_COLD_PAGE_S:.0f} s target of issue 17)"
+            f"({verdict} the <= {TARGET_COLD_PAGE_S:.0f} s target of issue 17); "
+            f"{small['page_first_unwarmed_s']:.2f} s with the view computed for that request "
+            f"(HCBENCH_WARM_RESULTS_VIEWS=0)"
         )
     if large["page_s"] is not None:
         verdict = "meets" if large["page_s"] < result["target_page_s"] else "MISSES"

@@ -172,8 +172,8 @@ def descriptive_figures(descriptive: dict[str, Any]) -> dict[str, Any]:
     the Table II rows it is drawn from (:data:`FIGURE_CACHE`).
 
     A figure is a function of those rows and the study's conditions, factors and metrics
-    only; after a new answer the robot metrics' rows are the same, and plotly would spend
-    about 0.15 s building that figure again (its template's copies and validation).
+    only; after a new answer the robot metrics' rows are the same, and drawing that figure
+    again would be work for nothing.
     """
     from analysis.figures import study_figures
 
@@ -188,8 +188,8 @@ def descriptive_figures(descriptive: dict[str, Any]) -> dict[str, Any]:
         key = hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()
 
         def draw(rows: list[dict[str, Any]] = rows, name: str = name) -> Any:
-            drawn = study_figures({**descriptive, "table_2": rows, "table_3": []})
-            return plain_json(drawn[name].to_dict()) if name in drawn else None
+            drawn = study_figures({**descriptive, "table_2": rows, "table_3": []}, as_dicts=True)
+            return plain_json(drawn[name]) if name in drawn else None
 
         figure = FIGURE_CACHE.get(key, draw)
         if figure is not None:
@@ -256,9 +256,11 @@ def trial_side_version(session: Session) -> tuple[Any, ...]:
 
 
 def cache_key(session: Session, study: Study, *parts: Hashable) -> tuple[Hashable, ...]:
-    """Which database, which study, what was asked, and the data's version."""
+    """Which database, which study, what was asked, and the version of that study's data
+    (:func:`study_data_version`: a sign-in, or an answer in another study, changes nothing
+    this study's view shows, and computes nothing again)."""
     database = session.get_bind().url.render_as_string(hide_password=True)
-    return (database, study.id, *parts, data_version(session))
+    return (database, study.id, *parts, study_data_version(session, study.id))
 
 
 def data_version(session: Session) -> tuple[Any, ...]:
@@ -295,6 +297,43 @@ def study_data_version(session: Session, study_id: int) -> tuple[Any, ...]:
         for table in tables
     ]
     return tuple(session.exec(select(*newest)).one())
+
+
+def warm_results_views(engine: sa.Engine, *, studies: int) -> list[str]:
+    """Compute the results view (no filters) of the ``studies`` studies changed last, so
+    that the first experimenter to open one after the server started does not wait for it.
+
+    Archived studies and studies without participants are left alone. Returns the slugs
+    warmed, in the order they were; a study that fails is logged and skipped.
+    """
+    if studies <= 0:
+        return []
+    newest_event = (
+        sa.select(sa.func.max(AuditEvent.id))
+        .where(AuditEvent.study_id == Study.id)
+        .scalar_subquery()
+    )
+    with Session(engine) as session:
+        ids = session.exec(
+            select(Study.id)
+            .where(col(Study.archived_at).is_(None))
+            .where(sa.exists().where(Participant.study_id == Study.id))
+            .order_by(sa.desc(sa.func.coalesce(newest_event, 0)), sa.desc(Study.id))
+            .limit(studies)
+        ).all()
+    warmed = []
+    for study_id in ids:
+        with Session(engine) as session:
+            study = session.get(Study, study_id)
+            if study is None:
+                continue  # deleted meanwhile
+            try:
+                results_view(session, study, ResultFilters())
+            except Exception:
+                logger.exception("could not compute the results of study %r", study.slug)
+                continue
+            warmed.append(study.slug)
+    return warmed
 
 
 class ResultsCache:
@@ -403,7 +442,8 @@ def compute_results_view(session: Session, study: Study, filters: ResultFilters)
         session, study, trial_side=cached_trial_side(session, study), **asdict(filters)
     )
     figures = {
-        name: plain_json(figure.to_dict()) for name, figure in study_figures(statistics).items()
+        name: plain_json(figure)
+        for name, figure in study_figures(statistics, as_dicts=True).items()
     }
     return {
         "study": study.slug,

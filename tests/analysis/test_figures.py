@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import base64
 import doctest
 import json
 
 import numpy as np
 import pandas as pd
 import plotly.graph_objects as go
+import plotly.io
 import pytest
 
 import analysis.figures
@@ -214,3 +216,55 @@ def test_study_figures_are_built_from_the_statistics(result, study):
         f"distribution_{m}" for m in METRICS
     ]
     assert [t.name for t in with_trials["distribution_R_dec"].data] == CONDITIONS[:4]
+
+
+def _as_json(value):
+    """A figure dict as plain JSON: NumPy arrays, and plotly's base64 typed arrays of them,
+    as lists; NaN as null."""
+    if isinstance(value, dict) and {"dtype", "bdata"} <= set(value):
+        array = np.frombuffer(base64.b64decode(value["bdata"]), dtype=value["dtype"])
+        if "shape" in value:
+            shape = value["shape"]
+            array = array.reshape([int(x) for x in str(shape).split(",")])
+        return _as_json(array)
+    if isinstance(value, dict):
+        return {k: _as_json(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return _as_json(value.tolist())
+    if isinstance(value, list | tuple):
+        return [_as_json(v) for v in value]
+    if isinstance(value, float | np.floating) and np.isnan(value):
+        return None
+    return value.item() if isinstance(value, np.generic) else value
+
+
+@pytest.mark.parametrize(
+    "columns", [3, 2, 7], ids=["two rows of three", "three rows of two", "one row"]
+)
+def test_figure_dicts_are_what_plotly_makes_of_them(result, study, columns, monkeypatch):
+    """Each figure dict (the live page sends them unvalidated) is exactly what plotly's own
+    validation gives for it: ``go.Figure(d).to_dict() == d``, template and subplot grid
+    included; and the figures of both paths are the same."""
+    if columns != 3:  # the panel grid of the metric means, which make_subplots lays out
+        real = analysis.figures._metric_means_dict
+        monkeypatch.setattr(
+            analysis.figures,
+            "_metric_means_dict",
+            lambda *a, **k: real(*a, **{**k, "columns": columns}),
+        )
+    dicts = study_figures(result, trials=study.trials, as_dicts=True)
+    figures = study_figures(result, trials=study.trials)
+    assert list(dicts) == list(figures) and len(dicts) == 4 + len(METRICS)
+    for name, figure in dicts.items():
+        validated = go.Figure(figure).to_dict()
+        assert _as_json(validated) == _as_json(figure), name
+        assert _as_json(figures[name].to_dict()) == _as_json(figure), name
+        assert figure["layout"]["template"] == plotly.io.templates["plotly_white"].to_plotly_json()
+    # Each dict is its own: changing one figure's template changes no other.
+    dicts["factor_means"]["layout"]["template"]["layout"]["font"] = {"size": 99}
+    assert "size" not in (dicts["metric_means"]["layout"]["template"]["layout"].get("font") or {})
+    panels = dicts["metric_means"]["data"]
+    assert [(t["xaxis"], t["yaxis"]) for t in panels] == [
+        ("x", "y"),
+        *[(f"x{i}", f"y{i}") for i in range(2, len(METRICS) + 1)],
+    ]

@@ -39,6 +39,9 @@ def server_env(data_dir: Path, database_url: str | None = None, **extra: str) ->
         HCBENCH_SECRET_KEY="server-test-secret-key-0123456789-abcdefghijkl",
         HCBENCH_ZENOH_ENABLED="false",
         HCBENCH_LOG_LEVEL="warning",
+        # A test server computes no results page as it starts (tests of that turn it on):
+        # seconds of CPU each, beside the other tests on two cores.
+        HCBENCH_WARM_RESULTS_VIEWS="0",
     )
     if database_url:
         env["HCBENCH_DATABASE_URL"] = database_url
