@@ -123,6 +123,9 @@ class SimulatedRobot:
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._running_trial: int | None = None
+        # A start that came while a run was still ending (its summary stored, the ack on its
+        # way back): the console moves on as soon as it sees the summary. Runs next.
+        self._next: TrialOrder | None = None
         self._halt: str | None = None
 
     def listen(self) -> None:
@@ -139,16 +142,24 @@ class SimulatedRobot:
         elif message.trial_id == self._running_trial:
             self.report(f"{message.command} trial {message.trial_id}")
             self._halt = message.command
+        else:
+            with self._lock:
+                if self._next is not None and self._next.trial_id == message.trial_id:
+                    self.report(f"{message.command} trial {message.trial_id} before it ran")
+                    self._next = None
 
     def start(self, order: TrialOrder) -> None:
         if order.kind == "human_baseline":
             self.report(f"trial {order.trial_id} is a human baseline; nothing for a robot to do")
             return
         with self._lock:
+            if self._running_trial == order.trial_id:
+                return  # a repeated start of the run under way
             if self._running_trial is not None:
                 self.report(
-                    f"ignoring start of trial {order.trial_id}: trial {self._running_trial} runs"
+                    f"trial {order.trial_id} starts when trial {self._running_trial} has ended"
                 )
+                self._next = order
                 return
             self._running_trial, self._halt = order.trial_id, None
             self._thread = threading.Thread(
@@ -186,6 +197,9 @@ class SimulatedRobot:
         finally:
             with self._lock:
                 self._running_trial = None
+                pending, self._next = self._next, None
+            if pending is not None:
+                self.start(pending)
 
     def _run_ros(self, sim: CartonTaskSim, order: TrialOrder) -> None:
         """Run the trial as ROS traffic: odometry, tf, people and the goal's status."""

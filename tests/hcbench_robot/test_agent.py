@@ -97,3 +97,38 @@ def test_a_restarted_robot_resumes_the_running_trial(
     assert sim.runs_reported.acquire(timeout=30)
     (summary,) = stored(db)
     assert summary.trial_id == trial.id and summary.people == []  # nobody in a baseline
+
+
+def test_a_start_during_a_run_waits_for_it_and_an_abort_before_it_runs_drops_it(
+    bus_client: TestClient, robot: RobotClient, db: Session, study: Study
+) -> None:
+    """The console starts the next trial once it sees the summary, which the server stores
+    before the robot has its ack: a start that comes while a run is ending runs after it
+    (this was ignored, and the next trial never got a summary)."""
+    lines: list[str] = []
+    slow = SimulatedRobot(robot, speed=20, report=lines.append)
+    slow.listen()
+    first = factories.make_trial(db, study, status=TrialStatus.running)
+    start(bus_client, db, first)
+    wait_until(lambda: slow._running_trial == first.id, what="the first run to start")
+    second = factories.make_trial(db, study, status=TrialStatus.planned)
+    start(bus_client, db, second)  # while the first runs
+    wait_until(lambda: slow._next is not None, what="the second start to be taken")
+    assert slow._running_trial == first.id
+    start(bus_client, db, first, "stop")
+    assert slow.runs_reported.acquire(timeout=20)  # the first run's summary
+    wait_until(lambda: slow._running_trial == second.id, what="the second run to start")
+    first.status, second.status = TrialStatus.completed, TrialStatus.running
+    db.add_all([first, second])
+    db.commit()
+
+    third = factories.make_trial(db, study, status=TrialStatus.planned)
+    start(bus_client, db, third)
+    wait_until(lambda: slow._next is not None, what="the third start to be taken")
+    start(bus_client, db, third, "abort")  # before it ran: it never will
+    wait_until(lambda: slow._next is None, what="the third start to be dropped")
+    start(bus_client, db, second, "stop")
+    assert slow.runs_reported.acquire(timeout=20)
+    slow.wait_idle(20)
+    assert [s.trial_id for s in stored(db)] == [first.id, second.id]
+    assert any(f"abort trial {third.id} before it ran" in line for line in lines)
