@@ -31,8 +31,16 @@ from tests.support.databases import (
 def clear_in_process_caches() -> None:
     from app.services.benchmarks import COMPARISON_CACHE, MEMBER_CELLS_CACHE
     from app.services.results import FIGURE_CACHE, RESULTS_CACHE, TRIAL_SIDE_CACHE
+    from app.services.statistics import STATISTICS_CACHE
 
-    caches = (RESULTS_CACHE, TRIAL_SIDE_CACHE, FIGURE_CACHE, MEMBER_CELLS_CACHE, COMPARISON_CACHE)
+    caches = (
+        RESULTS_CACHE,
+        TRIAL_SIDE_CACHE,
+        FIGURE_CACHE,
+        MEMBER_CELLS_CACHE,
+        COMPARISON_CACHE,
+        STATISTICS_CACHE,
+    )
     for cache in caches:
         cache.clear()
 

@@ -44,10 +44,10 @@ from app.models.benchmark import (
     BenchmarkStudyAdd,
 )
 from app.services.audit import record_event
+from app.services.caches import ResultsCache, database_of, study_data_version
 from app.services.export_datasets import cells_frame
 from app.services.frame_loader import load_study_frames, protocol_sha256
 from app.services.protocols import study_protocol
-from app.services.results import ResultsCache, study_data_version
 from app.services.studies import get_study, study_conditions
 from app.services.study_filters import filter_frames
 
@@ -441,7 +441,7 @@ def member_cells(
     so callers copy before changing it.
     """
     key = (
-        _database(session),
+        database_of(session),
         study.id,
         tuple(sorted(condition_map.items())),
         scenario,
@@ -450,10 +450,6 @@ def member_cells(
     return MEMBER_CELLS_CACHE.get(
         key, lambda: _read_member_cells(session, study, condition_map, scenario)
     )
-
-
-def _database(session: Session) -> str:
-    return session.get_bind().url.render_as_string(hide_password=True)
 
 
 def _read_member_cells(
@@ -692,7 +688,7 @@ def benchmark_comparison(
         for m in _members(session, benchmark)
     )
     key = (
-        _database(session),
+        database_of(session),
         benchmark.id,
         benchmark.name,
         tuple(benchmark.conditions),

@@ -12,9 +12,7 @@ import hashlib
 import json
 import logging
 import math
-import threading
-from collections import OrderedDict
-from collections.abc import Callable, Hashable
+from collections.abc import Hashable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -31,6 +29,7 @@ from app.models import (
     StudySession,
     Trial,
 )
+from app.services.caches import ResultsCache, database_of, study_data_version
 from app.services.frame_loader import TrialSide, load_study_frames, load_trial_side
 from app.services.statistics import (
     descriptive_statistics_of_frames,
@@ -235,7 +234,7 @@ _FRESH_FIGURES = ("factor_means", "metric_means")
 def cached_trial_side(session: Session, study: Study) -> TrialSide:
     """:func:`app.services.frame_loader.load_trial_side` (``robot_lists=False``), read again
     only when something but a questionnaire changed (:func:`trial_side_version`)."""
-    database = session.get_bind().url.render_as_string(hide_password=True)
+    database = database_of(session)
     key = (database, study.id, trial_side_version(session))
     return TRIAL_SIDE_CACHE.get(key, lambda: load_trial_side(session, study, robot_lists=False))
 
@@ -259,7 +258,7 @@ def cache_key(session: Session, study: Study, *parts: Hashable) -> tuple[Hashabl
     """Which database, which study, what was asked, and the version of that study's data
     (:func:`study_data_version`: a sign-in, or an answer in another study, changes nothing
     this study's view shows, and computes nothing again)."""
-    database = session.get_bind().url.render_as_string(hide_password=True)
+    database = database_of(session)
     return (database, study.id, *parts, study_data_version(session, study.id))
 
 
@@ -281,21 +280,6 @@ def data_version(session: Session) -> tuple[Any, ...]:
         RobotSummary,
     )
     newest = [sa.select(sa.func.max(table.id)).scalar_subquery() for table in tables]
-    return tuple(session.exec(select(*newest)).one())
-
-
-def study_data_version(session: Session, study_id: int) -> tuple[Any, ...]:
-    """:func:`data_version` of one study: what a change to another study leaves alone.
-
-    Every change a service makes to a study writes an audit event naming it, in the same
-    transaction; bulk writes (demo data, bundle imports) add rows whose newest ids per study
-    move as well. Each is a ``max(id)`` over the table's study index.
-    """
-    tables = (AuditEvent, Participant, StudySession, Trial, Response, RobotSummary)
-    newest = [
-        sa.select(sa.func.max(table.id)).where(table.study_id == study_id).scalar_subquery()
-        for table in tables
-    ]
     return tuple(session.exec(select(*newest)).one())
 
 
@@ -334,83 +318,6 @@ def warm_results_views(engine: sa.Engine, *, studies: int) -> list[str]:
                 continue
             warmed.append(study.slug)
     return warmed
-
-
-class ResultsCache:
-    """A small in-process LRU cache of computed views (and quality counts), one computation
-    per key at a time.
-
-    Concurrent requests for the same key wait for the first one's result instead of
-    computing it again; each app instance keeps its own (the key holds the data version, so
-    instances never serve each other's stale numbers).
-    """
-
-    def __init__(self, size: int = 16) -> None:
-        self.size = size
-        self._views: OrderedDict[Hashable, Any] = OrderedDict()
-        self._locks: dict[Hashable, threading.Lock] = {}
-        self._newest: dict[Hashable, Hashable] = {}  # key without its version -> newest key
-        self._refreshing: dict[Hashable, threading.Event] = {}
-        self._guard = threading.Lock()
-        self.hits = self.misses = 0
-
-    def has(self, key: tuple[Hashable, ...]) -> bool:
-        with self._guard:
-            return key in self._views
-
-    def newest(self, base: tuple[Hashable, ...]) -> Any | None:
-        """The most recently stored value whose key starts with ``base`` (any version)."""
-        with self._guard:
-            return self._views.get(self._newest.get(base))
-
-    def refresh_in_background(
-        self, key: tuple[Hashable, ...], compute: Callable[[], Any]
-    ) -> threading.Event:
-        """Compute ``key`` in a thread of its own, unless that is already under way; the
-        event is set when it is done."""
-        with self._guard:
-            if key in self._refreshing:
-                return self._refreshing[key]
-            done = self._refreshing[key] = threading.Event()
-
-        def run() -> None:
-            try:
-                self.get(key, compute)
-            except Exception:
-                logger.exception("could not refresh the results view in the background")
-            finally:
-                with self._guard:
-                    self._refreshing.pop(key, None)
-                done.set()
-
-        threading.Thread(target=run, name="results-refresh", daemon=True).start()
-        return done
-
-    def get(self, key: Hashable, compute: Callable[[], Any]) -> Any:
-        with self._guard:
-            lock = self._locks.setdefault(key, threading.Lock())
-        with lock:
-            with self._guard:
-                if key in self._views:
-                    self._views.move_to_end(key)
-                    self.hits += 1
-                    return self._views[key]
-            view = compute()
-            with self._guard:
-                self.misses += 1
-                self._views[key] = view
-                if isinstance(key, tuple):
-                    self._newest[key[:-1]] = key
-                while len(self._views) > self.size:
-                    old, _ = self._views.popitem(last=False)
-                    self._locks.pop(old, None)
-            return view
-
-    def clear(self) -> None:
-        with self._guard:
-            self._views.clear()
-            self._locks.clear()
-            self._newest.clear()
 
 
 RESULTS_CACHE = ResultsCache(size=32)

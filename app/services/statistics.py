@@ -11,6 +11,8 @@ Every result says which filters were applied and what they removed (``filters``)
 
 from __future__ import annotations
 
+import copy
+import inspect
 from typing import Any, Literal
 
 import pandas as pd
@@ -19,6 +21,7 @@ from sqlmodel import Session
 
 from app.models import Study
 from app.models.protocol import Protocol
+from app.services.caches import ResultsCache, database_of, study_data_version
 from app.services.frame_loader import StudyFrames, TrialSide, load_study_frames
 from app.services.protocols import study_protocol
 from app.services.study_filters import (
@@ -171,6 +174,13 @@ def study_statistics_for(
     return result
 
 
+#: Each study's statistics per filters and version of its data: the results page, the JSON,
+#: the LaTeX tables, the HTML report and the bundle's statistics.json of the same data are
+#: computed once (the data page alone asked for them six times). Four entries: each holds
+#: the filtered frames too, a few MB at 2,000 participants.
+STATISTICS_CACHE = ResultsCache(size=4)
+
+
 def filtered_statistics(
     session: Session,
     study: Study,
@@ -188,7 +198,36 @@ def filtered_statistics(
     same holds for the factor scores each response stored when its answers were written or
     corrected (:mod:`app.services.response_scores`): ``from_raw_rows`` scores every answer
     again. A ``trial_side`` read earlier (``robot_lists=False``) is used as it is.
+
+    Kept in :data:`STATISTICS_CACHE` until the study's data change
+    (:func:`app.services.caches.study_data_version`); ``from_raw_rows`` always computes. The
+    document is the caller's own (a copy); the frames are shared and must not be changed.
     """
+    if from_raw_rows:
+        return _filtered_statistics(session, study, from_raw_rows=True, **filters)
+    # The same filters however they are spelled (a default given or left out): one key.
+    chosen = inspect.signature(filter_frames).bind_partial(None, **filters)
+    chosen.apply_defaults()
+    key = (
+        database_of(session),
+        study.id,
+        tuple(sorted((k, v) for k, v in chosen.arguments.items() if k != "frames")),
+        study_data_version(session, study.id),
+    )
+    statistics, frames = STATISTICS_CACHE.get(
+        key, lambda: _filtered_statistics(session, study, trial_side=trial_side, **filters)
+    )
+    return copy.deepcopy(statistics), frames
+
+
+def _filtered_statistics(
+    session: Session,
+    study: Study,
+    *,
+    from_raw_rows: bool = False,
+    trial_side: TrialSide | None = None,
+    **filters: Any,
+) -> tuple[dict[str, Any], StudyFrames]:
     # The statistics never read the trials' people and speed-sample lists otherwise: decoding
     # them was a third of the first view after a change (docs/benchmarks.md, Results page).
     loaded = load_study_frames(
