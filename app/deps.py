@@ -8,10 +8,11 @@ visit, trial or participant is loaded here too, once ("load or 404"): the servic
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator, Callable, Iterator, Mapping
+from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import dataclass
 from typing import Annotated
 
+import anyio
 import sqlalchemy as sa
 from fastapi import Depends, HTTPException, Path, Query, Request
 from sqlmodel import Session
@@ -48,9 +49,24 @@ SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
 
 
-def get_db(request: Request) -> Iterator[Session]:
-    with Session(request.app.state.engine, expire_on_commit=False) as session:
+async def get_db(request: Request) -> AsyncIterator[Session]:
+    """The request's session, opened and mostly closed on the event loop: no thread-pool hop.
+
+    A plain ``def`` generator costs two hops per request (open, close; 0.15 ms of CPU each on
+    the tablet's submission). Opening a Session touches no connection. Closing one that holds
+    no transaction (its service committed) is bookkeeping; closing one that still holds one (a
+    read, an error mid-write) rolls back on the database, so that close runs on a thread, with
+    a limiter of its own as FastAPI's: a close must never wait for a thread that is itself
+    waiting for the connection this close would give back.
+    """
+    session = Session(request.app.state.engine, expire_on_commit=False)
+    try:
         yield session
+    finally:
+        if session.in_transaction():
+            await anyio.to_thread.run_sync(session.close, limiter=anyio.CapacityLimiter(1))
+        else:
+            session.close()
 
 
 # The app's own objects are read with ``async def``: FastAPI runs a plain ``def`` dependency

@@ -38,7 +38,7 @@ PARTS = {
     "body parsing + validation": ("request_body_to_args", "_validate_json_body", "json"),
     "submit_response (service)": ("submit_response",),
     "- block's new state (sessions)": ("record_questionnaire_submitted",),
-    "- audit events": ("record_event", "insert_event"),
+    "- audit events": ("record_event", "insert_events"),
     "- ORM unit-of-work flushes": ("_flush",),
     "- commit": ("commit",),
     "events published": ("_visit_changed",),

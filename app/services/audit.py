@@ -81,8 +81,7 @@ _AUDIT_TABLE: sa.Table = AuditEvent.__table__  # type: ignore[assignment]
 _INSERT_EVENT = sa.insert(_AUDIT_TABLE)
 
 
-def insert_event(
-    session: Session,
+def event_row(
     *,
     actor: User | str | None,
     action: str,
@@ -91,15 +90,21 @@ def insert_event(
     study_id: int | None = None,
     before: dict[str, Any] | None = None,
     after: dict[str, Any] | None = None,
-) -> None:
-    """Write an audit event at once, in the caller's transaction (it commits with the change).
-
-    The same row as :func:`record_event`, written by a Core insert: no ORM object and no
-    unit-of-work flush. For the hot paths (a tablet submission): the row is written where
-    it is called, so call it once the rows it refers to are written.
-    """
+) -> dict[str, Any]:
+    """An audit event's row, timed now, for :func:`insert_events` to write later."""
     fields = _event_fields(actor, action, entity_type, entity_id, study_id, before, after)
-    session.connection().execute(_INSERT_EVENT, {"at": utcnow(), **fields})
+    return {"at": utcnow(), **fields}
+
+
+def insert_events(session: Session, rows: list[dict[str, Any]]) -> None:
+    """Write these :func:`event_row` rows at once, in this order, in the caller's transaction
+    (they commit with the change).
+
+    The same rows as :func:`record_event`'s, written by one Core insert: no ORM object, no
+    unit-of-work flush, and a hot path's events (a tablet submission's) in one statement.
+    The rows are written where this is called, so call it once the rows they refer to are.
+    """
+    session.connection().execute(_INSERT_EVENT, rows)
 
 
 def list_events(

@@ -17,14 +17,15 @@ import random
 import secrets
 import uuid
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 import pandas as pd
 import sqlalchemy as sa
-from sqlmodel import Session, col, select
+from sqlalchemy.orm import configure_mappers
+from sqlmodel import Session, SQLModel, col, select
 
 from analysis.scoring import factor_scores
 from app.errors import Conflict, InvalidInput, NotFound, PermissionDenied
@@ -53,7 +54,7 @@ from app.models.questionnaire import (
     TabletDevice,
 )
 from app.services import response_scores, tablets
-from app.services.audit import insert_event, record_event
+from app.services.audit import event_row, insert_events, record_event
 from app.services.listing import select_page
 from app.services.protocols import study_protocol
 from app.services.sessions import record_questionnaire_submitted
@@ -543,46 +544,86 @@ def _stored_meanwhile(
     return None
 
 
+class SubmittedDraft(NamedTuple):
+    """What a submission takes from its draft: the item order it showed, and its id."""
+
+    id: int
+    item_order_seed: int
+    item_order: list[str]
+
+
+_MODEL = TypeVar("_MODEL", bound=SQLModel)
+
+
+def _built_as_loaded(model: type[_MODEL], columns: Mapping[str, Any]) -> _MODEL:
+    """A row read or written by Core, as an object built the way the ORM builds a row it
+    loads: its values set directly, nothing tracked (it is in no session, has nothing to
+    flush). Only for what the submission reads and does not change through the ORM.
+
+    SQLModel's constructor would pass each field through SQLAlchemy's and pydantic's
+    setattr (0.15 ms a response), and an ORM query costs about twice the same Core one.
+    """
+    mapper = sa.inspect(model)
+    if not mapper.configured:  # as a constructor or a query would
+        configure_mappers()
+    built: _MODEL = mapper.class_manager.new_instance()
+    built.__dict__.update(columns)
+    return built
+
+
 def _block_and_draft(
     session: Session, block_id: int, instrument_key: str
-) -> tuple[SessionBlock | None, QuestionnaireDraft | None]:
-    """The block and its draft of this instrument (if any), in one statement."""
-    row = session.exec(
-        _BLOCK_AND_DRAFT, params={"block_id": block_id, "instrument": instrument_key}
-    ).first()
-    return (None, None) if row is None else (row[0], row[1])
+) -> tuple[SessionBlock | None, SubmittedDraft | None]:
+    """The block and its draft of this instrument (if any), in one statement (Core)."""
+    params = {"block_id": block_id, "instrument": instrument_key}
+    row = session.connection().execute(_BLOCK_AND_DRAFT, params).first()
+    if row is None:
+        return None, None
+    columns = row._asdict()
+    draft_id, seed, order = (columns.pop(name) for name in _DRAFT_COLUMNS)
+    draft = None if draft_id is None else SubmittedDraft(draft_id, seed, order)
+    return _built_as_loaded(SessionBlock, columns), draft
 
 
-# The submission's two reads, built once (building a statement costs more than running it).
+# The submission's reads and writes, built once (building a statement costs more than running
+# it).
+_BLOCKS_TABLE: sa.Table = SessionBlock.__table__  # type: ignore[assignment]
+_DRAFT_COLUMNS = ("draft_id", "draft_item_order_seed", "draft_item_order")
 _BLOCK_AND_DRAFT = (
-    select(SessionBlock, QuestionnaireDraft)
+    sa.select(
+        _BLOCKS_TABLE,
+        *(_DRAFTS.c[name[len("draft_") :]].label(name) for name in _DRAFT_COLUMNS),
+    )
     .outerjoin(
-        QuestionnaireDraft,
+        _DRAFTS,
         sa.and_(
-            col(QuestionnaireDraft.block_id) == col(SessionBlock.id),
-            col(QuestionnaireDraft.instrument) == sa.bindparam("instrument"),
+            _DRAFTS.c.block_id == _BLOCKS_TABLE.c.id,
+            _DRAFTS.c.instrument == sa.bindparam("instrument"),
         ),
     )
-    .where(SessionBlock.id == sa.bindparam("block_id"))
+    .where(_BLOCKS_TABLE.c.id == sa.bindparam("block_id"))
 )
 _INSERT_ANSWERS = sa.insert(Answer.__table__)  # type: ignore[arg-type]
 _RESPONSES_TABLE: sa.Table = Response.__table__  # type: ignore[assignment]
 _INSERT_RESPONSE = sa.insert(_RESPONSES_TABLE).returning(_RESPONSES_TABLE.c.id)
-_DRAFTS_TABLE: sa.Table = QuestionnaireDraft.__table__  # type: ignore[assignment]
-_DELETE_DRAFT = sa.delete(_DRAFTS_TABLE).where(_DRAFTS_TABLE.c.id == sa.bindparam("draft_id"))
+_DELETE_DRAFT = sa.delete(_DRAFTS).where(_DRAFTS.c.id == sa.bindparam("draft_id"))
 
 
-def _response_row(response: Response) -> dict[str, Any]:
-    """The response's column values for an insert (its id is the database's to give)."""
-    return {c.key: getattr(response, c.key) for c in _RESPONSES_TABLE.columns if c.key != "id"}
-
-
-_RESPONSES_OF_CLIENT_OR_BLOCK = select(Response).where(
+_RESPONSES_OF_CLIENT_OR_BLOCK = sa.select(_RESPONSES_TABLE).where(
     sa.or_(
-        col(Response.client_id) == sa.bindparam("client_id"),
-        col(Response.block_id) == sa.bindparam("block_id"),
+        _RESPONSES_TABLE.c.client_id == sa.bindparam("client_id"),
+        _RESPONSES_TABLE.c.block_id == sa.bindparam("block_id"),
     )
 )
+
+
+def _responses_of_client_or_block(
+    session: Session, client_id: str, block_id: int
+) -> list[Response]:
+    """The responses stored under this client id or for this block, read by Core."""
+    params = {"client_id": client_id, "block_id": block_id}
+    rows = session.connection().execute(_RESPONSES_OF_CLIENT_OR_BLOCK, params)
+    return [_built_as_loaded(Response, row._asdict()) for row in rows]
 
 
 def submit_response(
@@ -609,12 +650,7 @@ def submit_response(
     except ValueError as exc:
         raise InvalidInput(str(exc)) from None
     instruments = study_instruments(study)
-    stored = list(
-        session.exec(
-            _RESPONSES_OF_CLIENT_OR_BLOCK,
-            params={"client_id": client_id, "block_id": submission.block_id},
-        )
-    )
+    stored = _responses_of_client_or_block(session, client_id, submission.block_id)
     existing = next((r for r in stored if r.client_id == client_id), None)
     if existing is not None:
         if existing.block_id != submission.block_id or not existing.instrument.startswith(
@@ -660,26 +696,25 @@ def submit_response(
     else:
         seed = submission.item_order_seed if submission.item_order_seed is not None else 0
         order = item_order([i.id for i in instrument.instrument.items], seed)
-    response = Response(
-        client_id=client_id,
-        study_id=study.id,
-        session_id=visit.id,
-        block_id=block.id,
-        instrument=instrument.key,
-        language=content.language,
-        item_order_seed=seed,
-        item_order=order,
-        total_time_s=submission.total_time_s,
-        source="paper" if entered_by is not None else "tablet",
-        device_id=device.id if device else None,
-        entered_by_id=entered_by.id if entered_by else None,
-        content_sha256=content.sha256(),
-    )
+    # Every column but the id (the database's to give): a Core insert, no unit-of-work flush.
+    row = {
+        "client_id": client_id,
+        "study_id": study.id,
+        "session_id": visit.id,
+        "block_id": block.id,
+        "instrument": instrument.key,
+        "language": content.language,
+        "item_order_seed": seed,
+        "item_order": order,
+        "total_time_s": submission.total_time_s,
+        "source": "paper" if entered_by is not None else "tablet",
+        "device_id": device.id if device else None,
+        "entered_by_id": entered_by.id if entered_by else None,
+        "submitted_at": utcnow(),
+        "content_sha256": content.sha256(),
+    }
     try:
-        # A Core insert: the response is written as it is, with no unit-of-work flush.
-        response.id = (
-            session.connection().execute(_INSERT_RESPONSE, _response_row(response)).scalar_one()
-        )
+        response_id = session.connection().execute(_INSERT_RESPONSE, row).scalar_one()
     except sa.exc.IntegrityError:
         # A double tap (or a second tablet of the visit, which shares the draft's client id)
         # raced this one to the insert: the first one won; this is a retry only if the same.
@@ -690,6 +725,7 @@ def submit_response(
         raise Conflict(
             "This questionnaire was submitted at the same moment from elsewhere."
         ) from None
+    response = _built_as_loaded(Response, {**row, "id": response_id})
     # The answers are plain rows (validated above): one multi-row insert, no ORM objects.
     session.connection().execute(
         _INSERT_ANSWERS,
@@ -706,9 +742,7 @@ def submit_response(
     if draft is not None:
         # Core, as the inserts: a unit-of-work flush would cost more than the rows written.
         session.connection().execute(_DELETE_DRAFT, {"draft_id": draft.id})
-        session.expunge(draft)
-    insert_event(
-        session,
+    submitted = event_row(
         actor=entered_by or (f"tablet:{device.id}" if device else None),
         action="response.submit",
         entity_type="response",
@@ -721,6 +755,7 @@ def submit_response(
             "source": response.source,
         },
     )
+    completes_block = False
     if block.status == BlockStatus.awaiting_questionnaire:
         if len(instruments) == 1:
             answered = {instrument.key}  # this response is the block's only questionnaire
@@ -729,8 +764,14 @@ def submit_response(
             # have been stored since the reads above.
             session.flush()
             answered = _answered_instruments(session, block)
-        if all(i.key in answered for i in instruments):
-            record_questionnaire_submitted(session, study=study, block=block, actor=response.source)
+        completes_block = all(i.key in answered for i in instruments)
+    if completes_block:
+        # The submission's audit event goes in one insert with the block's (before it).
+        record_questionnaire_submitted(
+            session, study=study, block=block, actor=response.source, events_before=[submitted]
+        )
+    else:
+        insert_events(session, [submitted])
     response_scores.store(session, response, instrument.instrument, submission.answers)
     session.commit()
     return response, True

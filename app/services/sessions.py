@@ -8,6 +8,7 @@ its questionnaire, ...) raise :class:`Conflict` with the reason and what to do.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from typing import Any
 
 import pandas as pd
@@ -52,7 +53,7 @@ from app.models.session import (
     TrialTaskTime,
     TrialUpdate,
 )
-from app.services.audit import insert_event, record_event
+from app.services.audit import event_row, insert_events, record_event
 from app.services.listing import select_page
 from app.services.protocols import study_protocol
 from app.services.robot_summaries import effective_figures
@@ -787,11 +788,18 @@ def override_block(
 
 
 def record_questionnaire_submitted(
-    session: Session, *, study: Study, block: SessionBlock, actor: User | str | None
+    session: Session,
+    *,
+    study: Study,
+    block: SessionBlock,
+    actor: User | str | None,
+    events_before: Sequence[dict[str, Any]] = (),
 ) -> SessionBlock:
     """Mark the block's questionnaire as submitted, in the caller's transaction (no commit).
 
     Called by the questionnaire service when the block's last instrument is submitted.
+    ``events_before`` are the caller's audit rows (:func:`~app.services.audit.event_row`),
+    written just before the block's own, by the same insert.
     """
     if block.status != BlockStatus.awaiting_questionnaire:
         raise Conflict(
@@ -804,6 +812,7 @@ def record_questionnaire_submitted(
         action="block.questionnaire_submitted",
         audit_after_extra={},
         actor=actor,
+        events_before=events_before,
     )
     return block
 
@@ -827,12 +836,14 @@ def _complete_awaiting_block(
     action: str,
     audit_after_extra: dict[str, Any],
     actor: User | str | None,
+    events_before: Sequence[dict[str, Any]] = (),
 ) -> None:
     """Complete a block that waited for its questionnaire, then its visit if all blocks are done.
 
     One targeted UPDATE (no unit-of-work flush), which also re-checks in the write
     transaction that the block still waits: a block completed meanwhile by another request
-    is a Conflict, not completed twice.
+    is a Conflict, not completed twice. Its audit event goes in one insert with
+    ``events_before`` (after them).
     """
     now = utcnow()
     updated = session.connection().execute(
@@ -845,8 +856,7 @@ def _complete_awaiting_block(
     # The row is written: the loaded block says so too, with nothing left for a flush.
     set_committed_value(block, "status", BlockStatus.completed)
     set_committed_value(block, "completed_at", now)
-    insert_event(
-        session,
+    completed = event_row(
         actor=actor,
         action=action,
         entity_type="block",
@@ -855,6 +865,7 @@ def _complete_awaiting_block(
         before={"status": BlockStatus.awaiting_questionnaire},
         after={"status": block.status, **audit_after_extra},
     )
+    insert_events(session, [*events_before, completed])
     _complete_visit_if_blocks_done(session, study, block)
 
 
