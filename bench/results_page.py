@@ -70,6 +70,7 @@ from app.services.frame_loader import load_study_frames
 from app.services.frame_writer import write_synthetic_study
 from app.services.questionnaires import correct_answer
 from app.services.results import ResultFilters, compute_results_view, results_view
+from app.services.statistics import STATISTICS_CACHE
 from app.services.studies import create_study, get_study
 from app.services.users import create_user
 from bench._process import wait_until_idle
@@ -126,7 +127,7 @@ def _one_size(n: int) -> dict[str, Any]:
         )
         with Session(engine) as session:
             record = get_study(session, SLUG)
-            compute = _median_s(lambda: compute_results_view(session, record, ResultFilters()))
+            compute = _median_s(lambda: _computed_afresh(session, record))
             # The loader alone, as the statistics read it (the figures each summary stored)
             # and as the full recomputation does (every summary's people and speed samples).
             load_stored, load_raw = _interleaved_cpu_s(
@@ -212,7 +213,7 @@ def _first_view_after_a_change(
             time.sleep(0.1)
         results.RESULTS_CACHE.clear()  # the trial side stays: only a questionnaire changed
         started = time.process_time()
-        compute_results_view(session, study, ResultFilters())
+        _computed_afresh(session, study)
         fulls.append(time.process_time() - started)
         results_view(session, study, ResultFilters(), allow_stale=True)  # the previous view
     return (
@@ -220,6 +221,12 @@ def _first_view_after_a_change(
         round(statistics.median(cpus), 3),
         round(statistics.median(fulls), 3),
     )
+
+
+def _computed_afresh(session: Session, study: Any) -> dict[str, Any]:
+    """The whole view computed, its statistics too (not those kept for the same data)."""
+    STATISTICS_CACHE.clear()
+    return compute_results_view(session, study, ResultFilters())
 
 
 def _median_s(call: Any, runs: int = 3) -> float:
