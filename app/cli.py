@@ -316,8 +316,12 @@ def _warm_up(settings: Settings) -> None:
     """Import the statistics stack, then compute the results pages opened first."""
     import analysis.html_report  # noqa: F401  (the statistics, plotly and pingouin with it)
     from app.db import make_engine
+    from app.heap import freeze_startup_heap
     from app.services.results import warm_results_views
 
+    # The app was built before this thread started; with the statistics stack imported too,
+    # what is alive now lives as long as the process (app/heap.py).
+    freeze_startup_heap()
     if settings.warm_results_views <= 0:
         return
     # An engine of its own: the app's is made in its lifespan, and this thread only reads.
@@ -337,6 +341,7 @@ SHUTDOWN_GRACE_S = 5
 def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     import uvicorn
 
+    from app.heap import tune_collector
     from app.http_server import MAX_REQUEST_HEAD_BYTES, timed_h11_protocol
     from app.logs import log_config
     from app.main import create_app
@@ -353,9 +358,11 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     # The statistics stack (pandas, pingouin, plotly) takes a second or two to import, and a
     # study's results about as long to compute: do both now, beside startup, rather than in
     # the first results page a user opens.
+    tune_collector()
+    app = create_app(settings)
     threading.Thread(target=_warm_up, args=(settings,), name="warm-up", daemon=True).start()
     uvicorn.run(
-        create_app(settings),
+        app,
         host=settings.host,
         port=settings.port,
         log_level=settings.log_level,

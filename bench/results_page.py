@@ -61,6 +61,7 @@ from analysis.statistics import study_statistics
 from analysis.synthetic import synthetic_study
 from app.db import make_engine, upgrade_database
 from app.errors import Conflict
+from app.heap import freeze_startup_heap, tune_collector
 from app.models import Answer, Response, Role
 from app.models.questionnaire import CorrectionCreate
 from app.models.study import StudyCreate
@@ -116,6 +117,10 @@ def _one_size(n: int) -> dict[str, Any]:
                 session, study_create=StudyCreate(slug=SLUG, template="carton-task"), actor=None
             )
             write_synthetic_study(session, study=record, generated=study)
+        # What `hcbench serve` does once started, so that this process's collector works as
+        # the server's does (app/heap.py).
+        tune_collector()
+        freeze_startup_heap()
         bare = _median_s(
             lambda: study_statistics(
                 study.answers,

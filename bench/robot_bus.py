@@ -183,6 +183,7 @@ class Server:
         from app.config import Settings
         from app.db import make_engine, upgrade_database
         from app.events import LocalEventHub
+        from app.heap import freeze_startup_heap, tune_collector
 
         url = f"sqlite:///{directory / 'bench.sqlite3'}"
         upgrade_database(url)
@@ -204,6 +205,10 @@ class Server:
         self.bridge.start()
         if not self.bridge.health()["ok"]:
             raise RuntimeError(f"bridge did not open: {self.bridge.health()}")
+        # What `hcbench serve` does once started (app/heap.py), so that this process's
+        # collector works as the server's does.
+        tune_collector()
+        freeze_startup_heap()
 
     def close(self) -> None:
         self.bridge.stop()

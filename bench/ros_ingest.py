@@ -236,6 +236,7 @@ class Server:
         from app.config import Settings
         from app.db import make_engine, upgrade_database
         from app.events import LocalEventHub
+        from app.heap import freeze_startup_heap, tune_collector
         from hcbench_wire.clock import utcnow
         from tests import factories
 
@@ -278,6 +279,9 @@ class Server:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the ROS subscribers were not declared: {self.health()}")
             time.sleep(0.05)
+        # What `hcbench serve` does once started (app/heap.py).
+        tune_collector()
+        freeze_startup_heap()
 
     def health(self) -> dict[str, Any]:
         return self.bridge.ros.health()

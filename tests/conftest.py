@@ -13,6 +13,7 @@ from sqlmodel import Session
 
 from app.config import Settings
 from app.db import make_engine, upgrade_database
+from app.heap import freeze_startup_heap, tune_collector
 from app.main import create_app
 from app.models import Role
 from hcbench_robot.client import RobotClient
@@ -43,6 +44,13 @@ def clear_in_process_caches() -> None:
     )
     for cache in caches:
         cache.clear()
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Every test module is imported: keep the collector off that heap, as `hcbench serve`
+    does after its start-up (app/heap.py; docs/benchmarks.md has what it saves the suite)."""
+    tune_collector()
+    freeze_startup_heap()
 
 
 TEST_SECRET = "test-secret-key-that-is-long-enough-0123456789"
