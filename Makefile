@@ -58,9 +58,16 @@ test-tools:
 	  fi; \
 	fi
 
+# Some sandboxes and CI images set PYTHONDONTWRITEBYTECODE=1. Then every test worker, and every
+# server and CLI process the tests start, compiles hcbench's modules from source again (about
+# 0.5 s of CPU each), and pytest rewrites the asserts of every test module again in each worker:
+# the suite writes its bytecode (into the ignored __pycache__/ folders), compiled once up front.
+PY_SOURCES := app analysis hcbench_wire hcbench_robot hcbench_ros migrations bench tests
+
 test: $(VENV)/.installed-dev test-tools
 	$(BIN)/ruff check .
-	$(BIN)/pytest -n $(PYTEST_WORKERS) --durations=25
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m compileall -q -j 0 $(PY_SOURCES)
+	PYTHONDONTWRITEBYTECODE= $(BIN)/pytest -n $(PYTEST_WORKERS) --durations=25
 
 lint: $(VENV)/.installed-dev
 	$(BIN)/ruff check .
@@ -75,3 +82,4 @@ bench: $(VENV)/.installed-dev
 
 clean:
 	rm -rf $(VENV) var test-artifacts .pytest_cache .ruff_cache
+	find $(PY_SOURCES) -name __pycache__ -type d -prune -exec rm -rf {} +
