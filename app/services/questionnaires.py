@@ -606,7 +606,7 @@ _BLOCK_AND_DRAFT = (
 _ANSWERS_TABLE: sa.Table = Answer.__table__  # type: ignore[assignment]
 # RETURNING makes SQLAlchemy send a list of rows as one INSERT ... VALUES (...), (...)
 # ("insertmanyvalues"); without it psycopg sends one INSERT per row (18 per questionnaire,
-# each with its own parameter handling), which cost a PostgreSQL submission ~1.5 ms of CPU.
+# each with its own parameter handling), about 0.7 ms of a PostgreSQL submission's CPU.
 _INSERT_ANSWERS = sa.insert(_ANSWERS_TABLE).returning(_ANSWERS_TABLE.c.id)
 _RESPONSES_TABLE: sa.Table = Response.__table__  # type: ignore[assignment]
 _INSERT_RESPONSE = sa.insert(_RESPONSES_TABLE).returning(_RESPONSES_TABLE.c.id)

@@ -64,12 +64,21 @@ def tablet(client: TestClient, app, visit, experimenter_headers):  # type: ignor
 @contextmanager
 def counted_statements(engine: sa.Engine) -> Iterator[dict[str, Any]]:
     """The statements (by first word, and the tables answers go to) and commits meanwhile."""
-    seen: dict[str, Any] = {"kinds": Counter(), "answer_inserts": 0, "commits": 0}
+    seen: dict[str, Any] = {
+        "kinds": Counter(),
+        "answer_inserts": 0,
+        "answer_values_per_statement": [],
+        "commits": 0,
+    }
 
-    def on_statement(_conn: Any, _cursor: Any, statement: str, *_args: Any) -> None:
+    def on_statement(_conn: Any, _cursor: Any, statement: str, params: Any, *_args: Any) -> None:
         seen["kinds"][statement.split(None, 1)[0].upper()] += 1
         if statement.lstrip().upper().startswith("INSERT INTO ANSWERS"):
             seen["answer_inserts"] += 1
+            # An executemany is one event too, with a list of parameter sets, and psycopg
+            # sends it as one INSERT per row; one INSERT ... VALUES (...), (...) has one set.
+            one_set = isinstance(params, tuple | dict)
+            seen["answer_values_per_statement"].append(len(params) if one_set else 0)
 
     def on_commit(_conn: Any) -> None:
         seen["commits"] += 1
@@ -107,6 +116,8 @@ def test_a_submission_commits_once_and_inserts_its_answers_in_one_statement(
     assert submitted.status_code == 201, submitted.text
     assert seen["commits"] == 1
     assert seen["answer_inserts"] == 1
+    # Every answer's four columns in that one statement.
+    assert seen["answer_values_per_statement"] == [4 * len(body["answers"])]
     assert seen["kinds"]["SELECT"] <= SUBMISSION_READS
     # Everything was stored in that one transaction: 18 answers, the audit, the block's state.
     response = db.exec(select(Response).where(Response.client_id == body["client_id"])).one()
