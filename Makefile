@@ -12,7 +12,10 @@ PG_TEST_URL := postgresql+psycopg://postgres@127.0.0.1:5432/test
 HCBENCH_TEST_POSTGRES_URL ?= $(shell pg_isready -q -h 127.0.0.1 -p 5432 2>/dev/null && echo $(PG_TEST_URL))
 export HCBENCH_TEST_POSTGRES_URL
 
-PYTEST_WORKERS ?= auto
+# One worker more than there are cores: with one per core about a quarter of the machine
+# sat idle (servers and Chromium starting, fsyncs, the other side of a socket), which the
+# extra worker fills; two more made it slower again (docs/benchmarks.md, "Test suite").
+PYTEST_WORKERS ?= $(shell echo $$(( $$(nproc) + 1 )))
 
 .PHONY: run test lint format bench test-tools clean help
 

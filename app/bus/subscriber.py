@@ -916,6 +916,13 @@ class TelemetryRelay:
             try:
                 if batch:
                     self._relay_batch(batch)
+                if len(batch) == TELEMETRY_BATCH_MAX:
+                    # A backlog: the channel is not empty, so recv() above returns without
+                    # giving up the interpreter lock, and the event loop, which must publish
+                    # these events, would wait for the interpreter's switch interval (5 ms)
+                    # each time; it fell so far behind that telemetry was shed. sleep(0)
+                    # hands it the lock now, once a full batch.
+                    time.sleep(0)
             except Exception:  # one bad batch must not stop the relay
                 logger.exception("could not relay robot telemetry")
 
