@@ -7,6 +7,7 @@ by the test; the relay's own ``_drain`` runs in the test's thread.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Iterator
@@ -25,8 +26,8 @@ from app.bus.subscriber import (
     TelemetrySample,
 )
 from app.events import Event
-from bench.robot_bus import telemetry_bytes
 from hcbench_wire.keys import RobotKeys
+from tests import factories
 
 QUIET = None
 """In a channel's script: nothing waits at this moment (``try_recv`` gives None)."""
@@ -51,7 +52,8 @@ class ScriptedChannel:
 def samples(count: int) -> list[TelemetrySample | None]:
     return [
         TelemetrySample(
-            f"hcbench/robot/robot-{n % 5}/telemetry", zenoh.ZBytes(telemetry_bytes(n % 5, n))
+            f"hcbench/robot/robot-{n % 5}/telemetry",
+            zenoh.ZBytes(json.dumps(factories.telemetry_document(n, f"robot-{n % 5}")).encode()),
         )
         for n in range(count)
     ]
