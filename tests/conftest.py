@@ -46,6 +46,30 @@ def clear_in_process_caches() -> None:
         cache.clear()
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """A module whose tests share a module-scoped fixture (a browser module's server, a
+    router, a parsed bag) runs on one worker: `make test` runs xdist with ``--dist
+    loadgroup``, and under ``--dist load`` such a module's tests were spread over the workers,
+    so each worker built the fixture again (a browser module's server, `hcbench setup`
+    included, up to three times). Tests without one are still handed out one by one."""
+    for item in items:
+        if _uses_module_scoped_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
+
+
+def _uses_module_scoped_fixture(item: pytest.Item) -> bool:
+    # pytest keeps a test's resolved fixtures only on this private attribute; a pytest that
+    # drops it leaves every test ungrouped (the suite still runs, as under --dist load).
+    fixture_info = getattr(item, "_fixtureinfo", None)
+    if fixture_info is None:
+        return False
+    return any(
+        definition.scope == "module"
+        for definitions in fixture_info.name2fixturedefs.values()
+        for definition in definitions
+    )
+
+
 def pytest_collection_finish(session: pytest.Session) -> None:
     """Every test module is imported: keep the collector off that heap, as `hcbench serve`
     does after its start-up (app/heap.py; docs/benchmarks.md has what it saves the suite)."""
