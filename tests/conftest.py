@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import shutil
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -68,6 +69,27 @@ def _uses_module_scoped_fixture(item: pytest.Item) -> bool:
         for definitions in fixture_info.name2fixturedefs.values()
         for definition in definitions
     )
+
+
+@pytest.fixture(autouse=True)
+def no_stale_running_loop(request: pytest.FixtureRequest) -> Iterator[None]:
+    """A test that is not a browser test runs with no event loop marked running.
+
+    Playwright's sync API (the browser tests' session-scoped ``browser``) leaves its loop
+    marked as running in the worker's main thread between browser tests, and ``asyncio.run``
+    (the SSE tests, the benches' load clients) refuses to start beside it. Which tests run on
+    a worker after a browser test is xdist's choice, so the mark is lifted for every other
+    test and put back after it, for the next browser test.
+    """
+    stale = asyncio._get_running_loop()
+    if stale is None or "browser" in request.fixturenames:
+        yield
+        return
+    asyncio._set_running_loop(None)
+    try:
+        yield
+    finally:
+        asyncio._set_running_loop(stale)
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:
