@@ -70,7 +70,7 @@ PY_SOURCES := app analysis hcbench_wire hcbench_robot hcbench_ros migrations ben
 test: $(VENV)/.installed-dev test-tools
 	$(BIN)/ruff check .
 	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m compileall -q -j 0 $(PY_SOURCES)
-	PYTHONDONTWRITEBYTECODE= $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadgroup --durations=25
+	PYTHONDONTWRITEBYTECODE= $(BIN)/pytest -n $(PYTEST_WORKERS) --durations=25
 
 lint: $(VENV)/.installed-dev
 	$(BIN)/ruff check .

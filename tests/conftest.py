@@ -47,30 +47,6 @@ def clear_in_process_caches() -> None:
         cache.clear()
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """A module whose tests share a module-scoped fixture (a browser module's server, a
-    router, a parsed bag) runs on one worker: `make test` runs xdist with ``--dist
-    loadgroup``, and under ``--dist load`` such a module's tests were spread over the workers,
-    so each worker built the fixture again (a browser module's server, `hcbench setup`
-    included, up to three times). Tests without one are still handed out one by one."""
-    for item in items:
-        if _uses_module_scoped_fixture(item):
-            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
-
-
-def _uses_module_scoped_fixture(item: pytest.Item) -> bool:
-    # pytest keeps a test's resolved fixtures only on this private attribute; a pytest that
-    # drops it leaves every test ungrouped (the suite still runs, as under --dist load).
-    fixture_info = getattr(item, "_fixtureinfo", None)
-    if fixture_info is None:
-        return False
-    return any(
-        definition.scope == "module"
-        for definitions in fixture_info.name2fixturedefs.values()
-        for definition in definitions
-    )
-
-
 @pytest.fixture(autouse=True)
 def no_stale_running_loop(request: pytest.FixtureRequest) -> Iterator[None]:
     """A test that is not a browser test runs with no event loop marked running.
@@ -78,8 +54,8 @@ def no_stale_running_loop(request: pytest.FixtureRequest) -> Iterator[None]:
     Playwright's sync API (the browser tests' session-scoped ``browser``) leaves its loop
     marked as running in the worker's main thread between browser tests, and ``asyncio.run``
     (the SSE tests, the benches' load clients) refuses to start beside it. Which tests run on
-    a worker after a browser test is xdist's choice, so the mark is lifted for every other
-    test and put back after it, for the next browser test.
+    a worker after a browser test is xdist's choice (and changes with ``--dist``), so the mark
+    is lifted for every other test and put back after it, for the next browser test.
     """
     stale = asyncio._get_running_loop()
     if stale is None or "browser" in request.fixturenames:
