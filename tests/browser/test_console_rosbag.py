@@ -17,7 +17,9 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 STUDY = "bags"
 PASSWORD = "experimenter password 1"
-LIVE_TIMEOUT_MS = 15_000
+#: The first upload goes to a server that has just started; in a clean-clone run on a busy
+#: 2-core machine (2026-12-18) its refusal took longer than 15 s to be drawn.
+LIVE_TIMEOUT_MS = 60_000
 #: Reading the first bag of a server process imports rosbags and the metrics stack there and
 #: decodes every message: 2-8 s here, more on a busy 2-core machine.
 BAG_READ_TIMEOUT_MS = 90_000
