@@ -27,7 +27,6 @@ def loop_left_marked_running() -> Iterator[asyncio.AbstractEventLoop]:
 
 
 async def answer() -> int:
-    await asyncio.sleep(0)
     return 42
 
 
