@@ -22,7 +22,6 @@ from app.config import Settings
 from app.main import create_app
 from app.models import Role
 from app.uploads import UploadSlots
-from tests.support.aio import run_coroutine
 from tests.support.server import (
     RunningServer,
     hcbench,
@@ -161,7 +160,7 @@ def test_an_upload_over_the_limit_is_413_with_bounded_memory(
             finally:
                 tracemalloc.stop()
 
-    response, peak = run_coroutine(scenario())
+    response, peak = asyncio.run(scenario())
     assert response.status_code == 413, response.text
     assert f"the limit is {limit} bytes" in response.json()["detail"]
     assert response.headers["connection"] == "close"
@@ -177,7 +176,7 @@ def test_anonymous_multipart_upload_is_not_parsed_for_a_csrf_token(settings: Set
         async with asgi_client(settings) as client:
             return await client.post(IMPORT, content=body, headers=headers)
 
-    response = run_coroutine(scenario())
+    response = asyncio.run(scenario())
     assert response.status_code == 401, response.text
     assert body.pulled == 0
     assert response.headers["connection"] == "close"
@@ -218,4 +217,4 @@ def test_uploads_over_the_concurrency_bound_are_429_unread(
             again = await client.post(IMPORT, content=b"not a zip", headers=headers)
             assert again.status_code == 422  # the places are free again
 
-    run_coroutine(asyncio.wait_for(scenario(), timeout=60))
+    asyncio.run(asyncio.wait_for(scenario(), timeout=60))

@@ -4,6 +4,7 @@ database passes its integrity checks. On SQLite and on PostgreSQL."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import threading
 import time
@@ -15,7 +16,6 @@ import pytest
 import sqlalchemy as sa
 
 from app.db import make_engine, upgrade_database
-from tests.support.aio import run_coroutine
 from tests.support.bus import loopback_endpoint
 from tests.support.databases import (
     backends,
@@ -175,7 +175,7 @@ def test_kill_9_mid_load_then_restart_loses_and_duplicates_nothing(
         for robot in robots:
             robot.start()
         killer.start()
-        run_coroutine(
+        asyncio.run(
             submit_until_acknowledged(
                 servers[0].base_url,
                 jobs,
